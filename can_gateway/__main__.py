@@ -1,0 +1,3 @@
+from can_gateway.cli import main
+
+raise SystemExit(main())

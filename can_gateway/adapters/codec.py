@@ -1,0 +1,135 @@
+"""cantools adapter: encode and decode the DBC's messages with E2E protection.
+
+Decoding never raises: every frame comes back either with its values or with
+the reason it was rejected, so the caller can count rejections by reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database, Message
+
+from can_gateway.core import e2e
+from can_gateway.paths import default_dbc
+
+
+class RejectReason(str, Enum):
+    UNKNOWN_ID = "unknown_id"
+    NOT_EXTENDED = "not_extended"
+    REMOTE_FRAME = "remote_frame"
+    ERROR_FRAME = "error_frame"
+    WRONG_LENGTH = "wrong_length"
+    BAD_CRC = "bad_crc"
+    DECODE_ERROR = "decode_error"
+    OUT_OF_RANGE = "out_of_range"
+    NOT_FINITE = "not_finite"
+    SOURCE_ADDRESS = "source_address"
+
+
+@dataclass(frozen=True, slots=True)
+class Decoded:
+    """A frame that passed length, CRC and range checks."""
+
+    message: str
+    values: dict[str, float]
+    counter: int
+    source_address: int
+
+
+@dataclass(frozen=True, slots=True)
+class Rejected:
+    reason: RejectReason
+    message: str | None = None
+    detail: str = ""
+
+
+E2E_SIGNALS = ("Counter", "Checksum")
+
+
+class Codec:
+    """Encodes and decodes the messages of one DBC, matched by J1939 PGN."""
+
+    def __init__(self, dbc_path: str | Path | None = None) -> None:
+        path = Path(dbc_path) if dbc_path is not None else default_dbc()
+        db = cantools.database.load_file(str(path))
+        if not isinstance(db, Database):
+            raise ValueError(f"{path} is not a CAN database")
+        self.path = path
+        self.db: Database = db
+        self._by_name: dict[str, Message] = {m.name: m for m in db.messages}
+        self._by_pgn: dict[int, Message] = {}
+        for message in db.messages:
+            if message.is_extended_frame:
+                self._by_pgn[e2e.pgn_of(message.frame_id)] = message
+
+    def message(self, name: str) -> Message:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"message {name!r} is not in {self.path}") from None
+
+    def pgn(self, name: str) -> int:
+        return e2e.pgn_of(self.message(name).frame_id)
+
+    def frame_id(self, name: str, source_address: int | None = None) -> int:
+        frame_id = self.message(name).frame_id
+        if source_address is not None:
+            frame_id = (frame_id & ~0xFF) | (source_address & 0xFF)
+        return frame_id
+
+    def encode(self, name: str, values: dict[str, float], counter: int) -> bytes:
+        """Encode physical values (strictly inside the DBC ranges) plus counter and CRC."""
+        message = self.message(name)
+        data = dict(values)
+        data["Counter"] = counter
+        data["Checksum"] = 0
+        payload = message.encode(data, scaling=True, padding=True, strict=True)
+        return e2e.protect(self.pgn(name), bytearray(payload), counter)
+
+    def message_for_id(self, can_id: int) -> Message | None:
+        return self._by_pgn.get(e2e.pgn_of(can_id))
+
+    def decode(
+        self,
+        can_id: int,
+        data: bytes | bytearray,
+        *,
+        is_extended: bool = True,
+        is_remote: bool = False,
+        is_error: bool = False,
+    ) -> Decoded | Rejected:
+        if is_error:
+            return Rejected(RejectReason.ERROR_FRAME)
+        if not is_extended:
+            return Rejected(RejectReason.NOT_EXTENDED)
+        message = self.message_for_id(can_id)
+        if message is None:
+            return Rejected(RejectReason.UNKNOWN_ID, detail=f"{can_id:#x}")
+        if is_remote:
+            return Rejected(RejectReason.REMOTE_FRAME, message.name)
+        if len(data) != message.length:
+            return Rejected(RejectReason.WRONG_LENGTH, message.name, f"{len(data)} bytes")
+        if not e2e.checksum_ok(e2e.pgn_of(can_id), data):
+            return Rejected(RejectReason.BAD_CRC, message.name)
+        try:
+            raw = message.decode(bytes(data), decode_choices=False, scaling=True, allow_truncated=False, allow_excess=False)
+        except Exception as exc:  # cantools raises several types; all mean "undecodable"
+            return Rejected(RejectReason.DECODE_ERROR, message.name, str(exc))
+        values: dict[str, float] = {}
+        for signal in message.signals:
+            if signal.name in E2E_SIGNALS:
+                continue
+            value = float(raw[signal.name])  # type: ignore[arg-type]
+            if not math.isfinite(value):
+                return Rejected(RejectReason.NOT_FINITE, message.name, signal.name)
+            if (signal.minimum is not None and value < signal.minimum) or (
+                signal.maximum is not None and value > signal.maximum
+            ):
+                return Rejected(RejectReason.OUT_OF_RANGE, message.name, f"{signal.name}={value}")
+            values[signal.name] = value
+        return Decoded(message.name, values, e2e.read_counter(data), e2e.source_address_of(can_id))

@@ -1,0 +1,90 @@
+"""Command line: `can-gateway COMMAND ...` (also `python -m can_gateway`).
+
+One module per command, imported only when that command runs, so a command
+whose optional dependency is missing fails alone, with one clear line. Each
+module defines `HELP`, `add_arguments(parser)` and `run(args) -> int`, and keeps
+its heavy imports inside `run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+from collections.abc import Sequence
+
+from can_gateway import __version__
+
+# command name -> (module, one-line help, extra that provides its optional dependencies)
+COMMANDS: dict[str, tuple[str, str, str | None]] = {
+    "simulate": ("can_gateway.cli.simulate", "simulate Y cycles: candump bus.log + truth.csv (+ plot)", None),
+    "replay": ("can_gateway.cli.replay", "run the live pipeline over a bus log", None),
+    "run": ("can_gateway.cli.run", "the gateway service on a CAN bus", None),
+    "demo": ("can_gateway.cli.demo", "simulated machine + gateway on a virtual bus, no hardware", None),
+    "train": ("can_gateway.cli.train", "train the CRDNN / DNN models (needs the train extra)", "train"),
+    "export": ("can_gateway.cli.export", "export a trained model to ONNX and TorchScript", "train"),
+    "evaluate": ("can_gateway.cli.evaluate", "score a simulate output with an ONNX model", None),
+    "bench": ("can_gateway.cli.bench", "benchmarks: simulation, replay, latency", None),
+    "plot-decisions": ("can_gateway.cli.plot_decisions", "PNG of signals, truth and decided phases", "plot"),
+    "regen-potential": ("can_gateway.cli.regen_potential", "regeneration potential over simulated Y cycles", None),
+    "check": ("can_gateway.cli.check", "validate a DBC + signal mapping against the model", None),
+    "doctor": ("can_gateway.cli.doctor", "listen to a live bus and report what is on it", None),
+}
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit status 2."""
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    lines = [f"  {name:<16} {help_}" for name, (module, help_, _) in COMMANDS.items() if _available(module)]
+    parser = argparse.ArgumentParser(
+        prog="can-gateway",
+        description="Y-cycle phase recognition and regeneration commands for a wheel loader's CAN bus.",
+        epilog="commands:\n" + "\n".join(lines) + "\n\n'can-gateway COMMAND --help' for a command's options.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"can-gateway {__version__}")
+    parser.add_argument("command", nargs="?", help="the command to run")
+    parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    return parser
+
+
+def _available(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _top_parser()
+    ns = parser.parse_args(argv)
+    if ns.command is None:
+        parser.print_help()
+        return 2
+    entry = COMMANDS.get(ns.command)
+    if entry is None or not _available(entry[0]):
+        print(f"can-gateway: unknown command {ns.command!r} (see 'can-gateway --help')", file=sys.stderr)
+        return 2
+    module_name, help_, extra = entry
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        return _missing_dependency(ns.command, exc, extra)
+    sub = argparse.ArgumentParser(prog=f"can-gateway {ns.command}", description=module.HELP if hasattr(module, "HELP") else help_)
+    module.add_arguments(sub)
+    args = sub.parse_args(ns.args)
+    try:
+        return int(module.run(args) or 0)
+    except ModuleNotFoundError as exc:
+        return _missing_dependency(ns.command, exc, extra)
+    except CliError as exc:
+        print(f"can-gateway {ns.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def _missing_dependency(command: str, exc: ModuleNotFoundError, extra: str | None) -> int:
+    hint = f": pip install 'can-gateway[{extra}]'" if extra else ""
+    print(f"can-gateway {command}: needs the Python package {exc.name!r}, which is not installed{hint}", file=sys.stderr)
+    return 3

@@ -1,0 +1,208 @@
+"""Feature preparation shared by training and serving, so the two cannot drift.
+
+Only what can run online (the paper's rule): the direction selector mapped to
++1/0/-1, a causal first-order low-pass filter applied sample by sample,
+normalisation with statistics of the training split, and sliding windows
+labelled by their last sample (or, with a look-ahead, by an earlier one, which
+delays every decision by `lookahead` samples).
+
+The batch functions (for training) and `StreamingFeatures` (for the gateway)
+compute the same numbers; a test holds them to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from can_gateway.core.signals import INPUT_SIGNALS, SAMPLE_PERIOD_S, Direction
+
+FloatArray = npt.NDArray[np.float64]
+
+DIRECTION_INDEX = INPUT_SIGNALS.index("DirectionSelector")
+ALLOWED_WINDOWS = (9, 15, 25)
+
+
+def direction_feature(selector: float) -> float:
+    """Joystick F/N/R as +1/0/-1; 'not available' (or anything else) is NaN, i.e. invalid."""
+    if selector == Direction.FORWARD:
+        return 1.0
+    if selector == Direction.REVERSE:
+        return -1.0
+    if selector == Direction.NEUTRAL:
+        return 0.0
+    return float("nan")
+
+
+def physical_to_inputs(signals: npt.ArrayLike) -> FloatArray:
+    """(N, 5) physical signals in INPUT_SIGNALS order -> model inputs (direction mapped)."""
+    x = np.array(signals, dtype=np.float64, copy=True)
+    if x.ndim != 2 or x.shape[1] != len(INPUT_SIGNALS):
+        raise ValueError(f"expected shape (N, {len(INPUT_SIGNALS)}), got {x.shape}")
+    d = x[:, DIRECTION_INDEX]
+    mapped = np.full_like(d, np.nan)
+    mapped[d == Direction.FORWARD] = 1.0
+    mapped[d == Direction.REVERSE] = -1.0
+    mapped[d == Direction.NEUTRAL] = 0.0
+    x[:, DIRECTION_INDEX] = mapped
+    return x
+
+
+def lowpass_alpha(tau_s: float, period_s: float = SAMPLE_PERIOD_S) -> float:
+    """Smoothing factor of the discrete first-order low-pass y += alpha * (x - y)."""
+    if tau_s < 0 or period_s <= 0:
+        raise ValueError("filter time constant must be >= 0 and sample period > 0")
+    return period_s / (tau_s + period_s)
+
+
+def lowpass(x: npt.ArrayLike, alpha: float) -> FloatArray:
+    """Causal first-order low-pass over axis 0, started at the first sample (no start-up transient)."""
+    data = np.asarray(x, dtype=np.float64)
+    out = np.empty_like(data)
+    if len(data) == 0:
+        return out
+    y = data[0].copy()
+    for i in range(len(data)):
+        y += alpha * (data[i] - y)
+        out[i] = y
+    return out
+
+
+@dataclass(frozen=True)
+class Normaliser:
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+
+    @classmethod
+    def fit(cls, x: npt.ArrayLike) -> Normaliser:
+        data = np.asarray(x, dtype=np.float64)
+        mean = np.nanmean(data, axis=0)
+        std = np.nanstd(data, axis=0)
+        std = np.where(std < 1e-6, 1.0, std)  # a constant input must not blow up
+        return cls(tuple(float(v) for v in mean), tuple(float(v) for v in std))
+
+    def apply(self, x: npt.ArrayLike) -> FloatArray:
+        return (np.asarray(x, dtype=np.float64) - np.asarray(self.mean)) / np.asarray(self.std)
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Everything needed to turn physical samples into model windows; stored in the model sidecar."""
+
+    normaliser: Normaliser
+    window: int = 25
+    filter_tau_s: float = 0.1
+    lookahead: int = 0
+    sample_period_s: float = SAMPLE_PERIOD_S
+    signals: tuple[str, ...] = field(default=INPUT_SIGNALS)
+
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ValueError("window must be >= 1")
+        if not 0 <= self.lookahead < self.window:
+            raise ValueError("lookahead must be in 0..window-1")
+        if len(self.normaliser.mean) != len(self.signals) or len(self.normaliser.std) != len(self.signals):
+            raise ValueError("normalisation statistics do not match the signal count")
+
+    @property
+    def alpha(self) -> float:
+        return lowpass_alpha(self.filter_tau_s, self.sample_period_s)
+
+    @property
+    def delay_s(self) -> float:
+        """Decision delay the look-ahead costs."""
+        return self.lookahead * self.sample_period_s
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["normaliser"] = {"mean": list(self.normaliser.mean), "std": list(self.normaliser.std)}
+        d["signals"] = list(self.signals)
+        d["delay_s"] = self.delay_s
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
+        n = d["normaliser"]
+        return cls(
+            normaliser=Normaliser(tuple(map(float, n["mean"])), tuple(map(float, n["std"]))),
+            window=int(d["window"]),
+            filter_tau_s=float(d["filter_tau_s"]),
+            lookahead=int(d.get("lookahead", 0)),
+            sample_period_s=float(d.get("sample_period_s", SAMPLE_PERIOD_S)),
+            signals=tuple(d["signals"]),
+        )
+
+
+def filtered_inputs(signals: npt.ArrayLike, tau_s: float, period_s: float = SAMPLE_PERIOD_S) -> FloatArray:
+    """Physical signals of one continuous recording -> filtered model inputs (before normalisation)."""
+    return lowpass(physical_to_inputs(signals), lowpass_alpha(tau_s, period_s))
+
+
+def make_windows(features: npt.ArrayLike, window: int) -> FloatArray:
+    """(N, F) -> (N - window + 1, window, F) read-only view; window k ends at sample k + window - 1."""
+    data = np.asarray(features, dtype=np.float64)
+    if len(data) < window:
+        return np.empty((0, window, data.shape[1]))
+    v = np.lib.stride_tricks.sliding_window_view(data, window, axis=0)  # (M, F, window)
+    return np.swapaxes(v, 1, 2)
+
+
+def window_labels(labels: npt.ArrayLike, window: int, lookahead: int = 0) -> npt.NDArray[np.int64]:
+    """Label of each window: its last sample's, or `lookahead` samples earlier."""
+    y = np.asarray(labels)
+    if len(y) < window:
+        return np.empty(0, dtype=np.int64)
+    return y[window - 1 - lookahead : len(y) - lookahead].astype(np.int64)
+
+
+def prepare(signals: npt.ArrayLike, spec: FeatureSpec) -> FloatArray:
+    """Batch path: physical (N, 5) -> windows (N - window + 1, window, 5) as float32-ready float64."""
+    x = spec.normaliser.apply(filtered_inputs(signals, spec.filter_tau_s, spec.sample_period_s))
+    return make_windows(x, spec.window)
+
+
+class StreamingFeatures:
+    """Online path: one physical sample in, the current window out.
+
+    The ring buffer holds each row twice (at i and i + window), so the newest
+    `window` rows are always one contiguous slice: no allocation per sample.
+    """
+
+    def __init__(self, spec: FeatureSpec) -> None:
+        self.spec = spec
+        n = len(spec.signals)
+        self._alpha = spec.alpha
+        self._mean = np.asarray(spec.normaliser.mean, dtype=np.float64)
+        self._inv_std = 1.0 / np.asarray(spec.normaliser.std, dtype=np.float64)
+        self._state = np.zeros(n)
+        self._row = np.zeros(n)
+        self._buf = np.zeros((2 * spec.window, n), dtype=np.float32)
+        self._pos = 0
+        self.count = 0  # samples since the last reset
+
+    def reset(self) -> None:
+        """Forget history (after invalid inputs): the next window is full only after `window` samples."""
+        self.count = 0
+        self._pos = 0
+
+    def push(self, sample: npt.NDArray[np.float64]) -> npt.NDArray[np.float32] | None:
+        """Add one physical sample (INPUT_SIGNALS order); returns the (window, F) view once full."""
+        row = self._row
+        row[:] = sample
+        row[DIRECTION_INDEX] = direction_feature(float(sample[DIRECTION_INDEX]))
+        if self.count == 0:
+            self._state[:] = row
+        else:
+            self._state += self._alpha * (row - self._state)
+        w = self.spec.window
+        normed = (self._state - self._mean) * self._inv_std
+        self._buf[self._pos] = normed
+        self._buf[self._pos + w] = normed
+        self._pos = (self._pos + 1) % w
+        self.count += 1
+        if self.count < w:
+            return None
+        return self._buf[self._pos : self._pos + w]
