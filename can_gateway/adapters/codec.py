@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 
 import cantools
@@ -18,7 +18,7 @@ from can_gateway.core import e2e
 from can_gateway.paths import default_dbc
 
 
-class RejectReason(str, Enum):
+class RejectReason(StrEnum):
     UNKNOWN_ID = "unknown_id"
     NOT_EXTENDED = "not_extended"
     REMOTE_FRAME = "remote_frame"
@@ -117,7 +117,13 @@ class Codec:
         if not e2e.checksum_ok(e2e.pgn_of(can_id), data):
             return Rejected(RejectReason.BAD_CRC, message.name)
         try:
-            raw = message.decode(bytes(data), decode_choices=False, scaling=True, allow_truncated=False, allow_excess=False)
+            raw = message.decode(
+                bytes(data),
+                decode_choices=False,
+                scaling=True,
+                allow_truncated=False,
+                allow_excess=False,
+            )
         except Exception as exc:  # cantools raises several types; all mean "undecodable"
             return Rejected(RejectReason.DECODE_ERROR, message.name, str(exc))
         values: dict[str, float] = {}

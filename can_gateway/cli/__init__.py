@@ -18,16 +18,36 @@ from can_gateway import __version__
 
 # command name -> (module, one-line help, extra that provides its optional dependencies)
 COMMANDS: dict[str, tuple[str, str, str | None]] = {
-    "simulate": ("can_gateway.cli.simulate", "simulate Y cycles: candump bus.log + truth.csv (+ plot)", None),
+    "simulate": (
+        "can_gateway.cli.simulate",
+        "simulate Y cycles: candump bus.log + truth.csv (+ plot)",
+        None,
+    ),
     "replay": ("can_gateway.cli.replay", "run the live pipeline over a bus log", None),
     "run": ("can_gateway.cli.run", "the gateway service on a CAN bus", None),
-    "demo": ("can_gateway.cli.demo", "simulated machine + gateway on a virtual bus, no hardware", None),
-    "train": ("can_gateway.cli.train", "train the CRDNN / DNN models (needs the train extra)", "train"),
+    "demo": (
+        "can_gateway.cli.demo",
+        "simulated machine + gateway on a virtual bus, no hardware",
+        None,
+    ),
+    "train": (
+        "can_gateway.cli.train",
+        "train the CRDNN / DNN models (needs the train extra)",
+        "train",
+    ),
     "export": ("can_gateway.cli.export", "export a trained model to ONNX and TorchScript", "train"),
     "evaluate": ("can_gateway.cli.evaluate", "score a simulate output with an ONNX model", None),
     "bench": ("can_gateway.cli.bench", "benchmarks: simulation, replay, latency", None),
-    "plot-decisions": ("can_gateway.cli.plot_decisions", "PNG of signals, truth and decided phases", "plot"),
-    "regen-potential": ("can_gateway.cli.regen_potential", "regeneration potential over simulated Y cycles", None),
+    "plot-decisions": (
+        "can_gateway.cli.plot_decisions",
+        "PNG of signals, truth and decided phases",
+        "plot",
+    ),
+    "regen-potential": (
+        "can_gateway.cli.regen_potential",
+        "regeneration potential over simulated Y cycles",
+        None,
+    ),
     "check": ("can_gateway.cli.check", "validate a DBC + signal mapping against the model", None),
     "doctor": ("can_gateway.cli.doctor", "listen to a live bus and report what is on it", None),
 }
@@ -38,11 +58,17 @@ class CliError(Exception):
 
 
 def _top_parser() -> argparse.ArgumentParser:
-    lines = [f"  {name:<16} {help_}" for name, (module, help_, _) in COMMANDS.items() if _available(module)]
+    lines = [
+        f"  {name:<16} {help_}"
+        for name, (module, help_, _) in COMMANDS.items()
+        if _available(module)
+    ]
     parser = argparse.ArgumentParser(
         prog="can-gateway",
         description="Y-cycle phase recognition and regeneration commands for a wheel loader's CAN bus.",
-        epilog="commands:\n" + "\n".join(lines) + "\n\n'can-gateway COMMAND --help' for a command's options.",
+        epilog="commands:\n"
+        + "\n".join(lines)
+        + "\n\n'can-gateway COMMAND --help' for a command's options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"can-gateway {__version__}")
@@ -63,14 +89,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     entry = COMMANDS.get(ns.command)
     if entry is None or not _available(entry[0]):
-        print(f"can-gateway: unknown command {ns.command!r} (see 'can-gateway --help')", file=sys.stderr)
+        print(
+            f"can-gateway: unknown command {ns.command!r} (see 'can-gateway --help')",
+            file=sys.stderr,
+        )
         return 2
     module_name, help_, extra = entry
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
         return _missing_dependency(ns.command, exc, extra)
-    sub = argparse.ArgumentParser(prog=f"can-gateway {ns.command}", description=module.HELP if hasattr(module, "HELP") else help_)
+    sub = argparse.ArgumentParser(
+        prog=f"can-gateway {ns.command}",
+        description=module.HELP if hasattr(module, "HELP") else help_,
+    )
     module.add_arguments(sub)
     args = sub.parse_args(ns.args)
     try:
@@ -86,5 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _missing_dependency(command: str, exc: ModuleNotFoundError, extra: str | None) -> int:
     hint = f": pip install 'can-gateway[{extra}]'" if extra else ""
-    print(f"can-gateway {command}: needs the Python package {exc.name!r}, which is not installed{hint}", file=sys.stderr)
+    print(
+        f"can-gateway {command}: needs the Python package {exc.name!r}, which is not installed{hint}",
+        file=sys.stderr,
+    )
     return 3

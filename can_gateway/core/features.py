@@ -104,7 +104,9 @@ class FeatureSpec:
             raise ValueError("window must be >= 1")
         if not 0 <= self.lookahead < self.window:
             raise ValueError("lookahead must be in 0..window-1")
-        if len(self.normaliser.mean) != len(self.signals) or len(self.normaliser.std) != len(self.signals):
+        if len(self.normaliser.mean) != len(self.signals) or len(self.normaliser.std) != len(
+            self.signals
+        ):
             raise ValueError("normalisation statistics do not match the signal count")
 
     @property
@@ -136,7 +138,9 @@ class FeatureSpec:
         )
 
 
-def filtered_inputs(signals: npt.ArrayLike, tau_s: float, period_s: float = SAMPLE_PERIOD_S) -> FloatArray:
+def filtered_inputs(
+    signals: npt.ArrayLike, tau_s: float, period_s: float = SAMPLE_PERIOD_S
+) -> FloatArray:
     """Physical signals of one continuous recording -> filtered model inputs (before normalisation)."""
     return lowpass(physical_to_inputs(signals), lowpass_alpha(tau_s, period_s))
 
