@@ -1,0 +1,517 @@
+"""Input monitor: which received values may the gateway act on, at a given time.
+
+What belongs here: per received message an E2E receiver state machine in the
+AUTOSAR style (counter sequence and CRC results over a sliding window), a
+timeout from the last valid frame, plausibility of decoded values (range,
+finite, rate of change, "not available"), timestamp sanity, and counters of
+everything that was received. What does not: decoding bytes (the codec does
+that and hands over its `Decoded | Rejected`), the clock (time is an argument),
+logging and I/O.
+
+A message's signals are usable at time t when all of these hold:
+  - its E2E state is VALID,
+  - its latest frame was OK or OK_SOME_LOST and plausible,
+  - its latest valid frame is no older than the timeout,
+  - no bad frame of it arrived since the previous sample.
+A sample is valid only when every required message is usable and it is at
+least the `recovery_samples`-th clean sample in a row (so after any fault,
+recovery takes that many consecutive good samples); otherwise it carries no
+values at all, so nothing downstream can compute from invalid data by mistake.
+
+Bus error frames are only counted here; what they do to the command is the
+pipeline's business (it sees their error class).
+
+Every frame handed to `on_frame` gets exactly one verdict reason, and
+`counters()["frames"]` equals the sum of the `verdict.*` counters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
+from numbers import Integral
+from typing import Any, Final, Protocol
+
+from can_gateway.core.e2e import COUNTER_MODULO, counter_delta
+from can_gateway.core.signals import SAMPLE_PERIOD_S
+
+
+class E2EState(Enum):
+    """Receiver state of one message (AUTOSAR E2E state machine)."""
+
+    NO_DATA = "no_data"
+    INIT = "init"
+    VALID = "valid"
+    INVALID = "invalid"
+
+
+class CheckStatus(Enum):
+    """Result of the E2E check of one frame (AUTOSAR profile status)."""
+
+    OK = "ok"
+    OK_SOME_LOST = "ok_some_lost"  # counter jumped by 2..max_delta: frames lost, this one is fine
+    REPEATED = "repeated"  # same counter as the previous frame: stale copy
+    WRONG_SEQUENCE = "wrong_sequence"  # counter jumped by more than max_delta
+    ERROR = "error"  # bad CRC, wrong length, undecodable
+
+
+GOOD_CHECKS: Final = frozenset({CheckStatus.OK, CheckStatus.OK_SOME_LOST})
+
+
+class _WindowEvent(Enum):
+    """What the sliding window of check results says, the input of the transition table."""
+
+    DATA = "data"  # first intact frame of a message
+    ENOUGH_OK = "enough_ok"  # >= min_ok_cycles good and <= max_error_cycles bad in the window
+    TOO_MANY_ERRORS = "too_many_errors"  # > max_error_cycles bad in the window
+    UNDECIDED = "undecided"
+    RESET = "reset"  # far-forward time jump
+
+
+_S = E2EState
+_E = _WindowEvent
+# (state, event) -> next state. A pair missing here means "stay".
+TRANSITIONS: Final[Mapping[tuple[E2EState, _WindowEvent], E2EState]] = {
+    (_S.NO_DATA, _E.DATA): _S.INIT,
+    (_S.INIT, _E.ENOUGH_OK): _S.VALID,
+    (_S.INIT, _E.TOO_MANY_ERRORS): _S.INVALID,
+    (_S.VALID, _E.TOO_MANY_ERRORS): _S.INVALID,
+    (_S.INVALID, _E.ENOUGH_OK): _S.VALID,
+    (_S.INIT, _E.RESET): _S.INIT,
+    (_S.VALID, _E.RESET): _S.INIT,
+    (_S.INVALID, _E.RESET): _S.INIT,
+}
+
+
+def next_state(state: E2EState, event: _WindowEvent) -> E2EState:
+    return TRANSITIONS.get((state, event), state)
+
+
+class Fault(StrEnum):
+    """Why a sample is not valid; names follow the DBC's FaultCode values."""
+
+    STARTING = "starting"  # a required message has not become valid yet
+    INPUT_TIMEOUT = "input_timeout"
+    INPUT_INVALID = "input_invalid"
+
+
+# Codec reject reasons (can_gateway.adapters.codec.RejectReason values) by what they mean here.
+E2E_ERROR_REASONS: Final = frozenset({"bad_crc", "wrong_length", "decode_error"})
+IMPLAUSIBLE_REASONS: Final = frozenset({"out_of_range", "not_finite"})
+
+
+@dataclass(frozen=True, slots=True)
+class SignalLimits:
+    """Physical plausibility of one signal."""
+
+    minimum: float
+    maximum: float
+    max_rate: float | None = None  # largest believable change, units per second
+    integer: bool = False
+    not_available: frozenset[float] = frozenset()  # values that mean "sender has no value"
+
+
+@dataclass(frozen=True, slots=True)
+class MessageSpec:
+    signals: Mapping[str, SignalLimits]
+    cycle_s: float = SAMPLE_PERIOD_S
+    required: bool = True  # a sample is valid only when every required message is usable
+
+
+@dataclass(frozen=True, slots=True)
+class MonitorConfig:
+    timeout_cycles: int = 3  # 3 x 20 ms = 60 ms from the last valid frame
+    max_delta_counter: int = 3  # counter steps 2..3 are OK_SOME_LOST, more is WRONG_SEQUENCE
+    window_size: int = 8  # check results remembered per message
+    min_ok_cycles: int = 3  # good checks in the window to go VALID from INIT or INVALID
+    max_error_cycles: int = 2  # more bad checks than this in the window: INVALID
+    recovery_samples: int = 3  # consecutive clean samples (the last one valid) after any fault
+    forward_jump_s: float = 1.0  # a frame this far after the previous one resets to INIT
+    backwards_tolerance_s: float = 0.0  # frames older than the newest by more are rejected
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.max_delta_counter < COUNTER_MODULO:
+            raise ValueError(f"max_delta_counter must be 1..{COUNTER_MODULO - 1}")
+        if self.timeout_cycles < 1 or self.window_size < 1 or self.recovery_samples < 1:
+            raise ValueError("timeout_cycles, window_size and recovery_samples must be >= 1")
+        if not 1 <= self.min_ok_cycles <= self.window_size:
+            raise ValueError("min_ok_cycles must be 1..window_size")
+        if self.max_error_cycles < 0:
+            raise ValueError("max_error_cycles must be >= 0")
+        if self.forward_jump_s <= 0 or self.backwards_tolerance_s < 0:
+            raise ValueError("forward_jump_s must be > 0 and backwards_tolerance_s >= 0")
+
+
+def default_message_specs() -> dict[str, MessageSpec]:
+    """Specs for dbc/wheel_loader.dbc: ranges are the DBC's, rates are physical bounds.
+
+    Rates are well above anything a 10 t wheel loader does (speed: 100 km/h/s is
+    about 2.8 g; pressures: 15,000 bar/s is 300 bar in one 20 ms cycle), so only
+    corrupted or injected values trip them.
+    """
+    pressure = SignalLimits(-400.0, 400.0, max_rate=15_000.0)
+    return {
+        "WL_Hydraulics": MessageSpec(
+            {"BucketCylPressureDiff": pressure, "BoomCylPressureDiff": pressure}
+        ),
+        "WL_Drive": MessageSpec(
+            {
+                "VehicleSpeed": SignalLimits(-50.0, 50.0, max_rate=100.0),
+                "DriveCircuitPressureDiff": SignalLimits(-500.0, 500.0, max_rate=15_000.0),
+                # 3 is "not available" (J1939 convention): no direction, no decision.
+                "DirectionSelector": SignalLimits(
+                    0.0, 3.0, integer=True, not_available=frozenset({3.0})
+                ),
+            }
+        ),
+    }
+
+
+class DecodedFrame(Protocol):
+    """What the monitor reads from the codec's `Decoded` (core does not import adapters)."""
+
+    @property
+    def message(self) -> str: ...
+    @property
+    def values(self) -> Mapping[str, float]: ...
+    @property
+    def counter(self) -> int: ...
+
+
+class RejectedFrame(Protocol):
+    """What the monitor reads from the codec's `Rejected`; `reason` is a str or a str enum."""
+
+    @property
+    def reason(self) -> Any: ...
+    @property
+    def message(self) -> str | None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class FrameVerdict:
+    """What happened to one frame. `reason` is the single counter it was booked under."""
+
+    reason: str
+    accepted: bool  # its values were taken
+    message: str | None = None
+    check: CheckStatus | None = None
+    state: E2EState | None = None  # the message's E2E state after this frame
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class InputSample:
+    values: dict[str, float] | None  # None unless valid
+    valid: bool
+    fault: str | None
+    stale: tuple[str, ...]  # messages without a valid frame within their timeout
+
+
+@dataclass(frozen=True, slots=True)
+class MessageStatus:
+    """Read-only view of one message's receiver state, for logs, metrics and tests."""
+
+    state: E2EState
+    last_check: CheckStatus | None
+    last_good: bool
+    good_checks: int
+    bad_checks: int
+    last_valid_t: float | None
+
+
+@dataclass(slots=True)
+class _Receiver:
+    """Mutable per-message state; only InputMonitor touches it."""
+
+    spec: MessageSpec
+    window: deque[bool]  # True: good check, False: bad check
+    state: E2EState = E2EState.NO_DATA
+    last_counter: int | None = None
+    last_check: CheckStatus | None = None
+    last_good: bool = False  # latest frame passed E2E and plausibility
+    bad_since_sample: bool = False
+    last_valid_t: float | None = None
+    values: dict[str, float] = field(default_factory=dict)
+    good_checks: int = 0
+    bad_checks: int = 0
+
+
+class InputMonitor:
+    """Validity of the received messages over time; feed frames, ask for samples."""
+
+    def __init__(
+        self, messages: Mapping[str, MessageSpec], config: MonitorConfig = MonitorConfig()
+    ) -> None:
+        if not messages:
+            raise ValueError("InputMonitor needs at least one message spec")
+        self.config = config
+        self._receivers: dict[str, _Receiver] = {
+            name: _Receiver(spec, deque(maxlen=config.window_size))
+            for name, spec in messages.items()
+        }
+        self._last_frame_t: float | None = None
+        self._clean_samples = 0  # consecutive samples without fault
+        self._last_fault = Fault.STARTING
+        self._counters: dict[str, int] = {"frames": 0}
+
+    # -- counting ---------------------------------------------------------
+
+    def _count(self, key: str, n: int = 1) -> None:
+        self._counters[key] = self._counters.get(key, 0) + n
+
+    def _verdict(self, verdict: FrameVerdict) -> FrameVerdict:
+        self._count(f"verdict.{verdict.reason}")
+        if verdict.accepted:
+            self._count("accepted")
+        return verdict
+
+    def counters(self) -> dict[str, int]:
+        """`frames`, `accepted`, `verdict.<reason>` (one per frame), `event.<...>`, `message.<name>.<...>`."""
+        out = dict(self._counters)
+        for name, rx in self._receivers.items():
+            out[f"message.{name}.good_checks"] = rx.good_checks
+            out[f"message.{name}.bad_checks"] = rx.bad_checks
+        return out
+
+    def status(self, message: str) -> MessageStatus:
+        rx = self._receivers[message]
+        return MessageStatus(
+            rx.state,
+            rx.last_check,
+            rx.last_good,
+            rx.good_checks,
+            rx.bad_checks,
+            rx.last_valid_t,
+        )
+
+    # -- state changes ------------------------------------------------------
+
+    def _set_state(self, name: str, rx: _Receiver, event: _WindowEvent) -> None:
+        new = next_state(rx.state, event)
+        if new is not rx.state:
+            self._count(f"event.{name}.{new.value}")
+            rx.state = new
+
+    def _make_unusable(self, rx: _Receiver) -> None:
+        rx.last_good = False
+        rx.bad_since_sample = True
+
+    def _record_check(self, name: str, rx: _Receiver, check: CheckStatus) -> None:
+        good = check in GOOD_CHECKS
+        rx.last_check = check
+        if good:
+            rx.good_checks += 1
+        else:
+            rx.bad_checks += 1
+        if rx.state is E2EState.NO_DATA:
+            # A corrupt frame says nothing about the sender; only an intact one starts it.
+            if check is CheckStatus.ERROR:
+                return
+            self._set_state(name, rx, _WindowEvent.DATA)
+        rx.window.append(good)
+        ok = sum(rx.window)
+        errors = len(rx.window) - ok
+        if errors > self.config.max_error_cycles:
+            event = _WindowEvent.TOO_MANY_ERRORS
+        elif ok >= self.config.min_ok_cycles:
+            event = _WindowEvent.ENOUGH_OK
+        else:
+            event = _WindowEvent.UNDECIDED
+        self._set_state(name, rx, event)
+
+    def _timeout_s(self, rx: _Receiver) -> float:
+        return self.config.timeout_cycles * rx.spec.cycle_s
+
+    def _is_stale(self, rx: _Receiver, t: float) -> bool:
+        return rx.last_valid_t is None or t - rx.last_valid_t > self._timeout_s(rx) + 1e-9
+
+    def _expire(self, t: float) -> None:
+        """Messages whose last valid frame is older than the timeout lose their recovery."""
+        for name, rx in self._receivers.items():
+            if rx.last_valid_t is not None and self._is_stale(rx, t):
+                if rx.last_good:
+                    self._count(f"event.{name}.timeout")
+                self._make_unusable(rx)
+                # The sender's counter moved on while we heard nothing: resynchronise.
+                rx.last_counter = None
+                rx.values.clear()
+                rx.last_valid_t = None
+
+    def reset(self) -> None:
+        """Back to INIT for every message that has had data (after a clock jump, say)."""
+        self._count("event.reset")
+        for name, rx in self._receivers.items():
+            self._make_unusable(rx)
+            rx.window.clear()
+            rx.last_counter = None
+            rx.values.clear()
+            rx.last_valid_t = None
+            self._set_state(name, rx, _WindowEvent.RESET)
+        self._clean_samples = 0
+
+    # -- frames -------------------------------------------------------------
+
+    def on_frame(
+        self, t: float, message: str | None, result: DecodedFrame | RejectedFrame
+    ) -> FrameVerdict:
+        """Book one received frame: `result` is the codec's Decoded or Rejected."""
+        self._count("frames")
+        if not isinstance(t, int | float) or not math.isfinite(t):
+            return self._verdict(FrameVerdict("bad_timestamp", False, message, detail=repr(t)))
+        last = self._last_frame_t
+        if last is not None and t < last - self.config.backwards_tolerance_s:
+            # Rejected without touching state, so an old frame cannot rewind anything.
+            return self._verdict(
+                FrameVerdict("time_backwards", False, message, detail=f"{t - last:+.6f} s")
+            )
+        if last is not None and t - last > self.config.forward_jump_s:
+            self._count("event.time_jump_forward")
+            self.reset()
+        self._last_frame_t = t if last is None else max(t, last)
+        self._expire(t)
+
+        name = message if message is not None else getattr(result, "message", None)
+        reason = getattr(result, "reason", None)
+        if reason is not None:
+            return self._on_rejected(t, name, str(getattr(reason, "value", reason)))
+        return self._on_decoded(
+            t, name, getattr(result, "counter", None), getattr(result, "values", None)
+        )
+
+    def _on_rejected(self, t: float, message: str | None, reason: str) -> FrameVerdict:
+        rx = self._receivers.get(message) if message is not None else None
+        if message is None or rx is None:
+            return self._verdict(FrameVerdict(reason, False, message))
+        if reason in E2E_ERROR_REASONS:
+            self._record_check(message, rx, CheckStatus.ERROR)
+            self._make_unusable(rx)
+            return self._verdict(FrameVerdict(reason, False, message, CheckStatus.ERROR, rx.state))
+        if reason in IMPLAUSIBLE_REASONS:
+            # Intact on the wire but the value is not believable: not usable, E2E window untouched.
+            self._make_unusable(rx)
+            return self._verdict(FrameVerdict(reason, False, message, None, rx.state))
+        # remote_frame, source_address, ...: no data from this message, nothing to judge.
+        return self._verdict(FrameVerdict(reason, False, message, None, rx.state))
+
+    def _on_decoded(self, t: float, message: Any, counter: Any, values: Any) -> FrameVerdict:
+        rx = self._receivers.get(message) if isinstance(message, str) else None
+        if rx is None:
+            return self._verdict(FrameVerdict("unmonitored_message", False, str(message)))
+        counter = int(counter) if isinstance(counter, Integral) else -1
+        if not 0 <= counter < COUNTER_MODULO or not isinstance(values, Mapping):
+            self._record_check(message, rx, CheckStatus.ERROR)
+            self._make_unusable(rx)
+            return self._verdict(
+                FrameVerdict("malformed", False, message, CheckStatus.ERROR, rx.state)
+            )
+
+        check = self._check_counter(rx, counter)
+        rx.last_counter = counter
+        self._record_check(message, rx, check)
+        if check not in GOOD_CHECKS:
+            self._make_unusable(rx)
+            return self._verdict(FrameVerdict(check.value, False, message, check, rx.state))
+
+        problem, detail = self._implausible(rx, t, values)
+        if problem is not None:
+            self._make_unusable(rx)
+            return self._verdict(FrameVerdict(problem, False, message, check, rx.state, detail))
+
+        rx.values = {name: float(values[name]) for name in rx.spec.signals}
+        rx.last_valid_t = t
+        rx.last_good = True
+        return self._verdict(FrameVerdict(check.value, True, message, check, rx.state))
+
+    def _check_counter(self, rx: _Receiver, counter: int) -> CheckStatus:
+        if rx.last_counter is None:
+            return CheckStatus.OK  # first frame, or first after a timeout: nothing to compare
+        delta = counter_delta(rx.last_counter, counter)
+        if delta == 0:
+            return CheckStatus.REPEATED
+        if delta == 1:
+            return CheckStatus.OK
+        if delta <= self.config.max_delta_counter:
+            return CheckStatus.OK_SOME_LOST
+        return CheckStatus.WRONG_SEQUENCE
+
+    def _implausible(
+        self, rx: _Receiver, t: float, values: Mapping[str, Any]
+    ) -> tuple[str | None, str]:
+        # Rate limits compare with the previous accepted value; frames closer than one
+        # cycle (bus jitter) still stand for one cycle of machine time.
+        dt = max(t - rx.last_valid_t, rx.spec.cycle_s) if rx.last_valid_t is not None else None
+        for name, limits in rx.spec.signals.items():
+            raw = values.get(name)
+            if not isinstance(raw, int | float):
+                return "missing_signal", name
+            value = float(raw)
+            if not math.isfinite(value):
+                return "not_finite", name
+            if not limits.minimum <= value <= limits.maximum:
+                return "out_of_range", f"{name}={value}"
+            if limits.integer and value != int(value):
+                return "out_of_range", f"{name}={value} not an integer"
+            if value in limits.not_available:
+                return "not_available", name
+            if (
+                limits.max_rate is not None
+                and dt is not None
+                and name in rx.values
+                and abs(value - rx.values[name]) > limits.max_rate * dt
+            ):
+                return "implausible_rate", f"{name} {rx.values[name]}->{value}"
+        return None, ""
+
+    # -- samples ------------------------------------------------------------
+
+    def sample(self, t: float) -> InputSample:
+        """The latest values of all messages at time t, if (and only if) they may be used."""
+        if not isinstance(t, int | float) or not math.isfinite(t):
+            return self._invalid(Fault.INPUT_INVALID, tuple(self._receivers))
+        self._expire(t)
+        stale = tuple(name for name, rx in self._receivers.items() if self._is_stale(rx, t))
+        fault: Fault | None = None
+        for rx in self._receivers.values():
+            candidate = self._message_fault(rx, t) if rx.spec.required else None
+            rx.bad_since_sample = False
+            if candidate is not None and (fault is None or _PRIORITY[candidate] > _PRIORITY[fault]):
+                fault = candidate
+        if fault is not None:
+            return self._invalid(fault, stale)
+        self._clean_samples += 1
+        if self._clean_samples < self.config.recovery_samples:
+            # Still recovering: report what made the inputs invalid last.
+            self._count(f"sample.recovering.{self._last_fault.value}")
+            return InputSample(None, False, self._last_fault.value, stale)
+        values: dict[str, float] = {}
+        for rx in self._receivers.values():
+            values.update(rx.values)
+        self._count("sample.valid")
+        return InputSample(values, True, None, stale)
+
+    def _invalid(self, fault: Fault, stale: tuple[str, ...]) -> InputSample:
+        self._clean_samples = 0
+        self._last_fault = fault
+        self._count(f"sample.invalid.{fault.value}")
+        return InputSample(None, False, fault.value, stale)
+
+    def _message_fault(self, rx: _Receiver, t: float) -> Fault | None:
+        if rx.state is E2EState.NO_DATA:
+            return Fault.STARTING
+        if self._is_stale(rx, t):
+            return Fault.INPUT_TIMEOUT if rx.good_checks else Fault.STARTING
+        if rx.state is E2EState.INIT and rx.last_good:
+            return Fault.STARTING
+        if rx.state is not E2EState.VALID or not rx.last_good or rx.bad_since_sample:
+            return Fault.INPUT_INVALID
+        return None
+
+
+_PRIORITY: Final = {
+    Fault.STARTING: 0,
+    Fault.INPUT_INVALID: 1,
+    Fault.INPUT_TIMEOUT: 2,
+}
