@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Installs can-gateway on an edge box (Debian-like, systemd, run as root):
+#   /opt/can-gateway/venv                 the package, its DBC and models (non-editable)
+#   /etc/systemd/system/can-gateway.service
+#   /etc/can-gateway/config.toml          kept if it exists (the new one goes to config.toml.new)
+#   /etc/systemd/network/80-can0.network  can0 at 250 kbit/s, restart-ms 100
+#   /etc/systemd/network/80-can0.link     name and TX queue of can0
+# then enables systemd-networkd and the service when systemd is running.
+#
+# Usage: deploy/install.sh [--metrics] [--no-venv] [--no-start] [--destdir DIR] [SOURCE]
+#   SOURCE     checkout or wheel to install (default: this checkout)
+#   --metrics  also install the metrics extra and the metrics drop-in
+#   --no-venv  only the system files (the venv is already there, or built elsewhere)
+#   --no-start install the files, do not enable or start anything
+#   --destdir  stage everything under DIR (packaging, tests); implies --no-start
+set -euo pipefail
+
+HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+SOURCE=$(cd "$HERE/.." && pwd)
+PREFIX=/opt/can-gateway
+DESTDIR=""
+METRICS=0
+VENV=1
+START=1
+
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --metrics) METRICS=1; shift ;;
+        --no-venv) VENV=0; shift ;;
+        --no-start) START=0; shift ;;
+        --destdir) DESTDIR=${2:?--destdir needs a directory}; START=0; shift 2 ;;
+        -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+        -*) echo "install.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
+        *) SOURCE=$1; shift ;;
+    esac
+done
+
+say() { echo "[install] $*"; }
+die() { echo "[install] error: $*" >&2; exit 1; }
+
+[ -n "$DESTDIR" ] || [ "$(id -u)" = 0 ] || die "run as root (or stage with --destdir DIR)"
+
+if [ "$VENV" = 1 ]; then
+    command -v python3 >/dev/null || die "python3 not found (apt-get install python3 python3-venv)"
+    python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' || die "python 3.11 or newer needed"
+    venv=$DESTDIR$PREFIX/venv
+    say "virtual environment $venv"
+    python3 -m venv "$venv" || die "python3 -m venv failed (apt-get install python3-venv)"
+    "$venv/bin/pip" install -q --upgrade pip
+    spec=$SOURCE
+    [ "$METRICS" = 1 ] && spec="$SOURCE[metrics]"
+    # Not editable: the service must not depend on a checkout; the DBC and the
+    # models land in $venv/share/can-gateway, where can_gateway.paths finds them.
+    "$venv/bin/pip" install -q "$spec"
+    # The unit sets PYTHONDONTWRITEBYTECODE (the venv is read-only to the
+    # service), so compile once here, or every start pays for it.
+    "$venv/bin/python" -m compileall -q "$venv/lib" >/dev/null || true
+    "$venv/bin/can-gateway" --version
+fi
+
+say "systemd unit, config, network files under ${DESTDIR:-/}"
+install -d -m 0755 "$DESTDIR/etc/systemd/system" "$DESTDIR/etc/can-gateway" "$DESTDIR/etc/systemd/network"
+install -m 0644 "$HERE/can-gateway.service" "$DESTDIR/etc/systemd/system/can-gateway.service"
+if [ "$METRICS" = 1 ]; then
+    install -d -m 0755 "$DESTDIR/etc/systemd/system/can-gateway.service.d"
+    install -m 0644 "$HERE/can-gateway.service.d/metrics.conf" "$DESTDIR/etc/systemd/system/can-gateway.service.d/metrics.conf"
+fi
+# The service runs as a dynamic user: the config must be world-readable
+# (it holds no secrets) and owned by root, so the service cannot change it.
+if [ -e "$DESTDIR/etc/can-gateway/config.toml" ]; then
+    install -m 0644 "$HERE/config.toml" "$DESTDIR/etc/can-gateway/config.toml.new"
+    say "kept the existing /etc/can-gateway/config.toml; the shipped one is config.toml.new"
+else
+    install -m 0644 "$HERE/config.toml" "$DESTDIR/etc/can-gateway/config.toml"
+fi
+install -m 0644 "$HERE/80-can0.network" "$DESTDIR/etc/systemd/network/80-can0.network"
+install -m 0644 "$HERE/80-can0.link" "$DESTDIR/etc/systemd/network/80-can0.link"
+
+if [ "$START" = 1 ]; then
+    if [ -d /run/systemd/system ]; then
+        systemctl daemon-reload
+        systemctl enable --now systemd-networkd
+        networkctl reload || true
+        systemctl enable can-gateway.service
+        systemctl restart can-gateway.service
+        say "started: systemctl status can-gateway; journalctl -u can-gateway -f"
+    else
+        say "systemd is not running here: enable later with"
+        say "  systemctl enable --now systemd-networkd && systemctl enable --now can-gateway"
+    fi
+fi
+say "done"
