@@ -108,6 +108,17 @@ def test_timeout_three_cycles_after_last_valid_frame():
     assert feeder.monitor.sample(last_valid + 0.0601).fault == "input_timeout"
 
 
+def test_timeout_in_seconds_overrides_cycles():
+    feeder = Feeder(InputMonitor(default_message_specs(), MonitorConfig(timeout_s=0.1)))
+    for _ in range(5):
+        feeder.cycle()
+    last_valid = feeder.t
+    assert feeder.monitor.sample(last_valid + 0.1).valid
+    assert feeder.monitor.sample(last_valid + 0.1001).fault == "input_timeout"
+    with pytest.raises(ValueError):
+        MonitorConfig(timeout_s=0.0)
+
+
 def test_recovery_after_timeout_needs_consecutive_valid_samples():
     feeder = started()
     for _ in range(10):

@@ -124,6 +124,7 @@ class MessageSpec:
 @dataclass(frozen=True, slots=True)
 class MonitorConfig:
     timeout_cycles: int = 3  # 3 x 20 ms = 60 ms from the last valid frame
+    timeout_s: float | None = None  # if set, the same timeout in seconds for every message
     max_delta_counter: int = 3  # counter steps 2..3 are OK_SOME_LOST, more is WRONG_SEQUENCE
     window_size: int = 8  # check results remembered per message
     min_ok_cycles: int = 3  # good checks in the window to go VALID from INIT or INVALID
@@ -133,6 +134,10 @@ class MonitorConfig:
     backwards_tolerance_s: float = 0.0  # frames older than the newest by more are rejected
 
     def __post_init__(self) -> None:
+        if self.timeout_s is not None and not (
+            math.isfinite(self.timeout_s) and self.timeout_s > 0
+        ):
+            raise ValueError("timeout_s must be a positive number of seconds")
         if not 1 <= self.max_delta_counter < COUNTER_MODULO:
             raise ValueError(f"max_delta_counter must be 1..{COUNTER_MODULO - 1}")
         if self.timeout_cycles < 1 or self.window_size < 1 or self.recovery_samples < 1:
@@ -323,6 +328,8 @@ class InputMonitor:
         self._set_state(name, rx, event)
 
     def _timeout_s(self, rx: _Receiver) -> float:
+        if self.config.timeout_s is not None:
+            return self.config.timeout_s
         return self.config.timeout_cycles * rx.spec.cycle_s
 
     def _is_stale(self, rx: _Receiver, t: float) -> bool:
