@@ -1,0 +1,405 @@
+"""`can-gateway regen-potential`: the paper's regeneration potential analysis over simulated Y cycles.
+
+For every site (rolling friction 0.01 paved, 0.05 gravel, 0.3 soft) and every
+driver profile, simulate Y cycles, then run the pure energy model
+(can_gateway.core.energy) over the noise-free machine states: engine shaft
+energy with and without regeneration, and so system efficiency. Regeneration
+counts only while the boom lift draws power at that moment (no accumulator);
+the figure "with an ideal accumulator" shows what storing all braking energy
+would give, which is how this model's numbers relate to the paper's "about 9 %".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+HELP = "regeneration potential over simulated Y cycles: system efficiency with and without regeneration"
+
+PAPER_GAIN_PCT = 9.0
+TYPICAL_REASON = (
+    "gravel (rolling friction 0.05) is the typical site: the middle of the paper's three values, "
+    "a firm unpaved yard, and the most common site of the default simulated data (60 % of sessions); "
+    "0.01 is paved ground (best case) and 0.3 soft sand, where the machine stops by itself"
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object instead of a table"
+    )
+    parser.add_argument(
+        "--cycles",
+        type=int,
+        default=8,
+        metavar="N",
+        help="Y cycles per driver and site (default 8: 5 drivers x 3 sites x 8 = 120 cycles)",
+    )
+    parser.add_argument("--seed", type=int, default=1, help="simulation seed (default 1)")
+    parser.add_argument("--plot", metavar="FILE", help="write a PNG of the energy flows per cycle")
+
+
+def run(args: argparse.Namespace) -> int:
+    from can_gateway.cli import CliError
+
+    if not 1 <= args.cycles <= 200:
+        raise CliError(f"--cycles must be within 1..200, got {args.cycles}")
+    report, per_cycle, trace = analyse(args.cycles, args.seed)
+    if args.plot:
+        try:
+            plot_energy_flows(args.plot, report, per_cycle, trace)
+        except OSError as exc:
+            raise CliError(f"cannot write {args.plot}: {exc.strerror or exc}") from None
+        report["plot"] = args.plot
+    if args.json:
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print_table(report)
+    return 0
+
+
+# ---------------------------------------------------------------- analysis
+
+
+def _kj(joules: float) -> float:
+    return round(joules / 1e3, 2)
+
+
+def _sums_by(labels: Any, power: Any, dt: Any, n: int) -> Any:
+    import numpy as np
+
+    return np.bincount(labels, weights=power * dt, minlength=n)
+
+
+def _ratio_pct(a: float, b: float) -> float:
+    return round(100.0 * a / b, 2) if b > 0 else 0.0
+
+
+def _summary(totals: dict[str, float], cycles: int) -> dict[str, Any]:
+    """Totals of a set of cycles -> the figures the report shows for it."""
+    from can_gateway.core.energy import efficiency_gain_pct
+
+    e_in = totals["traction_shaft"] + totals["lift_shaft"]
+    useful = totals["lift_work"] + totals["external_work"]
+    e_with = e_in - totals["recovered_shaft"]
+    per = max(cycles, 1)
+    return {
+        "cycles": cycles,
+        "gain_pct": round(efficiency_gain_pct(e_in, totals["recovered_shaft"]), 2),
+        "efficiency_without_regen": round(useful / e_in, 4) if e_in > 0 else 0.0,
+        "efficiency_with_regen": round(useful / e_with, 4) if e_with > 0 else 0.0,
+        "gain_with_ideal_accumulator_pct": round(
+            efficiency_gain_pct(e_in, totals["accumulator_shaft"]), 2
+        ),
+        "gain_with_lift_timed_to_braking_pct": round(
+            efficiency_gain_pct(e_in, totals["timed_shaft"]), 2
+        ),
+        "per_cycle_kj": {
+            "engine_input_without_regen": _kj(e_in / per),
+            "traction_shaft": _kj(totals["traction_shaft"] / per),
+            "lift_shaft": _kj(totals["lift_shaft"] / per),
+            "useful_output": _kj(useful / per),
+            "rolling_loss_wheel": _kj(totals["rolling"] / per),
+            "braking_wheel": _kj(totals["braking_wheel"] / per),
+            "braking_wheel_loaded": _kj(totals["braking_loaded"] / per),
+            "braking_wheel_while_lifting": _kj(totals["braking_lifting"] / per),
+            "recoverable_shaft": _kj(totals["recoverable_shaft"] / per),
+            "recovered_shaft": _kj(totals["recovered_shaft"] / per),
+            "peak_kinetic_loaded": _kj(totals["peak_kinetic_loaded"] / per),
+        },
+    }
+
+
+def analyse(cycles: int, seed: int) -> tuple[dict[str, Any], list[dict[str, Any]], dict[str, Any]]:
+    """Simulate every (site, driver) case and account its energy; returns report, per-cycle rows, one trace."""
+    import numpy as np
+
+    from can_gateway.core import energy
+    from can_gateway.sim import DRIVER_PROFILES, SITES, simulate
+
+    params = energy.PAPER_MACHINE
+    chain = params.regen_chain_efficiency
+    cases: list[dict[str, Any]] = []
+    per_cycle: list[dict[str, Any]] = []
+    trace: dict[str, Any] = {}
+    keys = (
+        "traction_shaft",
+        "lift_shaft",
+        "lift_work",
+        "external_work",
+        "rolling",
+        "braking_wheel",
+        "braking_loaded",
+        "braking_lifting",
+        "recoverable_shaft",
+        "recovered_shaft",
+        "accumulator_shaft",
+        "timed_shaft",
+        "peak_kinetic_loaded",
+    )
+    for site_index, (site, friction) in enumerate(sorted(SITES.items(), key=lambda kv: kv[1])):
+        site_totals = dict.fromkeys(keys, 0.0)
+        site_cycles = 0
+        drivers: list[dict[str, Any]] = []
+        for driver_index, driver in enumerate(DRIVER_PROFILES):
+            sim = simulate(
+                cycles, seed + 1000 * site_index + driver_index, drivers=[driver], site=site
+            )
+            s = sim.state
+            velocity = s["velocity_mps"]
+            flows = energy.energy_flows(
+                sim.t,
+                velocity,
+                s["mass_kg"],
+                s["boom_lift_power_w"],
+                friction,
+                external_power_w=s["heap_force_n"] * velocity,
+                params=params,
+            )
+            labels = sim.cycle - sim.cycle.min()
+            n = int(labels.max()) + 1
+            dt = flows.dt_s
+            loaded = s["payload_kg"] > 1_000.0  # a bucket with material in it
+            lifting = flows.lift_shaft_power_w > 0
+            rolling_power = friction * s["mass_kg"] * energy.GRAVITY_MPS2 * np.abs(velocity)
+            sums = {
+                "traction_shaft": _sums_by(labels, flows.traction_shaft_power_w, dt, n),
+                "lift_shaft": _sums_by(labels, flows.lift_shaft_power_w, dt, n),
+                "lift_work": _sums_by(labels, np.maximum(s["boom_lift_power_w"], 0.0), dt, n),
+                "external_work": _sums_by(
+                    labels, np.maximum(s["heap_force_n"] * velocity, 0.0), dt, n
+                ),
+                "rolling": _sums_by(labels, rolling_power, dt, n),
+                "braking_wheel": _sums_by(labels, flows.braking_wheel_power_w, dt, n),
+                "braking_loaded": _sums_by(labels, flows.braking_wheel_power_w * loaded, dt, n),
+                "braking_lifting": _sums_by(labels, flows.braking_wheel_power_w * lifting, dt, n),
+                "recoverable_shaft": _sums_by(labels, flows.braking_wheel_power_w * chain, dt, n),
+                "recovered_shaft": _sums_by(labels, flows.recovered_shaft_power_w, dt, n),
+            }
+            # An ideal accumulator: all of a cycle's braking, up to that cycle's lift energy.
+            sums["accumulator_shaft"] = np.minimum(sums["recoverable_shaft"], sums["lift_shaft"])
+            # Lift timed to the braking (the strategy's aim): loaded braking, up to the lift energy.
+            sums["timed_shaft"] = np.minimum(sums["braking_loaded"] * chain, sums["lift_shaft"])
+            kinetic = 0.5 * s["mass_kg"] * velocity**2 * loaded
+            sums["peak_kinetic_loaded"] = np.array(
+                [float(kinetic[labels == i].max(initial=0.0)) for i in range(n)]
+            )
+            totals = {k: float(v.sum()) for k, v in sums.items()}
+            for k in keys:
+                site_totals[k] += totals[k]
+            site_cycles += n
+            drivers.append({"driver": driver, **_summary(totals, n)})
+            for i in range(n):
+                info = sim.cycles_info[i]
+                per_cycle.append(
+                    {
+                        "site": site,
+                        "friction": friction,
+                        "driver": driver,
+                        "material": info.material,
+                        **{k: float(sums[k][i]) for k in keys},
+                    }
+                )
+            if site == "gravel" and driver == "experienced":
+                # One loaded truck run for the plot: braking vs lift power over time.
+                c = 1 if n > 1 else 0
+                mask = labels == c
+                trace = {
+                    "t": (sim.t[mask] - sim.t[mask][0]).tolist(),
+                    "speed_kmh": (velocity[mask] * 3.6).tolist(),
+                    "braking_shaft_kw": (flows.braking_wheel_power_w[mask] * chain / 1e3).tolist(),
+                    "lift_shaft_kw": (flows.lift_shaft_power_w[mask] / 1e3).tolist(),
+                    "recovered_kw": (flows.recovered_shaft_power_w[mask] / 1e3).tolist(),
+                    "phase": sim.phase_clean[mask].tolist(),
+                }
+        cases.append(
+            {
+                "friction": friction,
+                "site": site,
+                **_summary(site_totals, site_cycles),
+                "drivers": drivers,
+            }
+        )
+
+    report: dict[str, Any] = {
+        "model": {
+            "vehicle_mass_kg": params.vehicle_mass_kg,
+            "material_mass_kg": params.material_mass_kg,
+            "motor_efficiency": params.motor_efficiency,
+            "pump_efficiency": params.pump_efficiency,
+            "mechanical_efficiency": params.mechanical_efficiency,
+            "regen_chain_efficiency": round(chain, 4),
+            "work_pump_efficiency": params.work_pump_efficiency,
+            "recovery_bound": "min(braking power x chain, boom lift shaft power) at each sample (no accumulator)",
+            "gain_definition": "eta_with / eta_without - 1 = E_in / (E_in - E_recovered) - 1, same useful output",
+        },
+        "cycles_per_driver_and_site": cycles,
+        "seed": seed,
+        "total_cycles": sum(c["cycles"] for c in cases),
+        "cases": cases,
+    }
+    typical = next(c for c in cases if c["friction"] == energy.TYPICAL_FRICTION)
+    report["typical_friction"] = energy.TYPICAL_FRICTION
+    report["typical_gain_pct"] = typical["gain_pct"]
+    report["typical_reason"] = TYPICAL_REASON
+    report["paper_gain_pct"] = PAPER_GAIN_PCT
+    report["comparison_with_paper"] = _comparison(cases)
+    report["explanation"] = _explanation(cases)
+    return report, per_cycle, trace
+
+
+def _comparison(cases: list[dict[str, Any]]) -> dict[str, Any]:
+    """The same energies under the readings of "system efficiency +9 %" one could take."""
+    out: dict[str, Any] = {}
+    for c in cases:
+        pc = c["per_cycle_kj"]
+        out[str(c["friction"])] = {
+            "lift_bounded_gain_pct": c["gain_pct"],
+            "lift_timed_to_braking_gain_pct": c["gain_with_lift_timed_to_braking_pct"],
+            "ideal_accumulator_gain_pct": c["gain_with_ideal_accumulator_pct"],
+            "recoverable_over_traction_pct": _ratio_pct(
+                pc["recoverable_shaft"], pc["traction_shaft"]
+            ),
+            "recoverable_over_lift_pct": _ratio_pct(pc["recoverable_shaft"], pc["lift_shaft"]),
+            "efficiency_points_gained": round(
+                100 * (c["efficiency_with_regen"] - c["efficiency_without_regen"]), 2
+            ),
+        }
+    return out
+
+
+def _explanation(cases: list[dict[str, Any]]) -> list[str]:
+    lines = []
+    for c in cases:
+        pc = c["per_cycle_kj"]
+        braking = pc["braking_wheel"]
+        lines.append(
+            f"friction {c['friction']}: per cycle {pc['braking_wheel']} kJ must be braked at the wheels "
+            f"({_ratio_pct(pc['braking_wheel_loaded'], braking)} % of it loaded, "
+            f"{_ratio_pct(pc['braking_wheel_while_lifting'], braking)} % while the boom is lifting); "
+            f"through the chain {pc['recoverable_shaft']} kJ reach the engine shaft, the lift can use "
+            f"{pc['recovered_shaft']} kJ of it at that moment, against {pc['engine_input_without_regen']} kJ "
+            f"engine input -> +{c['gain_pct']} % system efficiency "
+            f"(+{c['gain_with_ideal_accumulator_pct']} % if an accumulator stored all of it)"
+        )
+    soft = max(cases, key=lambda c: c["friction"])
+    lines.append(
+        f"friction {soft['friction']}: rolling resistance alone decelerates the machine by "
+        f"{soft['friction'] * 9.81:.2f} m/s^2, more than any driver brakes, so nothing is left to recover"
+    )
+    lines.append(
+        "the paper's ~9 % is reached here only without the simultaneity bound (energy stored and used "
+        "later, or counted against drive energy alone); a lift that runs mostly while accelerating and "
+        "cruising to the truck overlaps only the last deceleration before the truck"
+    )
+    return lines
+
+
+def print_table(report: dict[str, Any]) -> None:
+    print(
+        f"regeneration potential over {report['total_cycles']} simulated Y cycles "
+        f"({report['cycles_per_driver_and_site']} per driver and site, seed {report['seed']}); "
+        f"chain {report['model']['regen_chain_efficiency']}"
+    )
+    print(
+        f"{'friction':>8} {'site':<7} {'eta w/o':>8} {'eta with':>8} {'gain %':>7} {'accu %':>7} "
+        f"{'brake kJ':>9} {'recov kJ':>9} {'input kJ':>9}"
+    )
+    for c in report["cases"]:
+        pc = c["per_cycle_kj"]
+        print(
+            f"{c['friction']:>8} {c['site']:<7} {c['efficiency_without_regen']:>8.3f} "
+            f"{c['efficiency_with_regen']:>8.3f} {c['gain_pct']:>7.2f} {c['gain_with_ideal_accumulator_pct']:>7.2f} "
+            f"{pc['braking_wheel']:>9.1f} {pc['recovered_shaft']:>9.1f} {pc['engine_input_without_regen']:>9.1f}"
+        )
+        for d in c["drivers"]:
+            print(
+                f"{'':>8} {'':<7} {d['driver']:<12} gain {d['gain_pct']:>6.2f} %  ({d['cycles']} cycles)"
+            )
+    print(
+        f"typical: friction {report['typical_friction']} -> +{report['typical_gain_pct']} % "
+        f"(paper: about {report['paper_gain_pct']:.0f} %)"
+    )
+    for line in report["explanation"]:
+        print(" - " + line)
+
+
+# ---------------------------------------------------------------- plot
+
+
+def plot_energy_flows(
+    path: str, report: dict[str, Any], per_cycle: list[dict[str, Any]], trace: dict[str, Any]
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(3, 1, figsize=(12, 11))
+    frictions = [c["friction"] for c in report["cases"]]
+    # 1) energy flows per cycle, cycles grouped by site.
+    ax = axes[0]
+    x = np.arange(len(per_cycle))
+    traction = np.array([r["traction_shaft"] for r in per_cycle]) / 1e3
+    lift = np.array([r["lift_shaft"] for r in per_cycle]) / 1e3
+    braking = np.array([r["braking_wheel"] for r in per_cycle]) / 1e3
+    recoverable = np.array([r["recoverable_shaft"] for r in per_cycle]) / 1e3
+    recovered = np.array([r["recovered_shaft"] for r in per_cycle]) / 1e3
+    ax.bar(x, traction, color="#9ecae1", label="drive, engine shaft")
+    ax.bar(x, lift, bottom=traction, color="#fdae6b", label="boom lift, engine shaft")
+    ax.bar(x, -braking, color="#bdbdbd", label="braking at the wheels (below zero)")
+    ax.bar(x, -recoverable, color="#74c476", label="braking x chain 0.627")
+    ax.bar(x, -recovered, color="#006d2c", label="recovered: used by the lift at that moment")
+    for f in frictions:
+        idx = [i for i, r in enumerate(per_cycle) if r["friction"] == f]
+        if idx:
+            ax.axvline(idx[0] - 0.5, color="k", lw=0.8)
+            ax.text(idx[0], ax.get_ylim()[1] * 0.9, f"f = {f}", fontsize=9)
+    ax.set_xlabel("simulated Y cycle (grouped by site, then driver)")
+    ax.set_ylabel("energy per cycle [kJ]")
+    ax.set_title("Energy flows per Y cycle")
+    ax.legend(fontsize=8, loc="lower right", ncol=2)
+    ax.set_yscale("symlog", linthresh=50)
+
+    # 2) gain per site and driver.
+    ax = axes[1]
+    drivers = [d["driver"] for d in report["cases"][0]["drivers"]]
+    width = 0.8 / (len(drivers) + 1)
+    for j, name in enumerate([*drivers, "all"]):
+        gains = []
+        for c in report["cases"]:
+            if name == "all":
+                gains.append(c["gain_pct"])
+            else:
+                gains.append(next(d["gain_pct"] for d in c["drivers"] if d["driver"] == name))
+        ax.bar(np.arange(len(frictions)) + j * width, gains, width, label=name)
+    accu = [c["gain_with_ideal_accumulator_pct"] for c in report["cases"]]
+    ax.plot(np.arange(len(frictions)) + 0.4, accu, "k^--", label="all, ideal accumulator")
+    ax.axhline(report["paper_gain_pct"], color="r", ls=":", label="paper: about 9 %")
+    ax.set_xticks(np.arange(len(frictions)) + 0.4, [f"f = {f}" for f in frictions])
+    ax.set_ylabel("system efficiency gain [%]")
+    ax.set_title("Gain from regeneration, bounded by the simultaneous lift")
+    ax.legend(fontsize=8, ncol=4)
+
+    # 3) one loaded truck run: why the bound bites.
+    ax = axes[2]
+    if trace:
+        t = np.array(trace["t"])
+        ax.plot(t, trace["braking_shaft_kw"], color="#74c476", label="braking x chain [kW]")
+        ax.plot(t, trace["lift_shaft_kw"], color="#fdae6b", label="lift shaft power [kW]")
+        ax.fill_between(
+            t, trace["recovered_kw"], color="#006d2c", alpha=0.6, label="recovered [kW]"
+        )
+        ax2 = ax.twinx()
+        ax2.plot(t, trace["speed_kmh"], color="0.4", lw=0.8, label="speed [km/h]")
+        ax2.set_ylabel("speed [km/h]")
+        ax.set_xlabel("time in cycle [s] (gravel, experienced driver)")
+        ax.set_ylabel("power [kW]")
+        ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
