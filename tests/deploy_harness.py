@@ -1,0 +1,301 @@
+"""Runs `can-gateway run` as systemd would, with the machine and systemd played here.
+
+- `NotifyListener`: a bound NOTIFY_SOCKET datagram socket, as systemd's; every
+  message is kept with the monotonic time it arrived.
+- `MulticastBus`: python-can's `udp_multicast` bus on loopback, shared by this
+  process and the service subprocess (python-can's `virtual` bus reaches only
+  its own process). Each harness uses its own UDP port, so parallel runs do not
+  hear each other.
+- `MachinePlayer`: sends WL_Hydraulics and WL_Drive every 20 ms, E2E
+  protected, like the machine's controllers.
+- `BusRecorder`: keeps every GW_PhaseCommand the gateway puts on the bus.
+
+Used by tests/test_deploy_service.py and benchmarks/startup.py.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from can_gateway.adapters.codec import Codec, Decoded
+from can_gateway.core.signals import COMMAND_MESSAGE
+
+ROOT = Path(__file__).resolve().parents[1]
+MULTICAST_GROUP = "239.74.163.2"  # python-can's default IPv4 group; port chosen per run
+
+
+def free_udp_port() -> int:
+    """A UDP port nobody here listens on (the kernel's choice, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def open_bus(port: int) -> can.BusABC:
+    return can.Bus(interface="udp_multicast", channel=MULTICAST_GROUP, port=port)
+
+
+@dataclass
+class NotifyListener:
+    """systemd's side of sd_notify: a datagram socket at a short path."""
+
+    directory: str = field(default_factory=lambda: tempfile.mkdtemp(prefix="cgw", dir="/tmp"))
+    messages: list[tuple[float, str]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.path = os.path.join(self.directory, "notify")
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(self.path)
+        self._sock.settimeout(0.05)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="notify-listener", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            now = time.monotonic()
+            with self._lock:
+                for line in data.decode(errors="replace").splitlines():
+                    self.messages.append((now, line))
+
+    def times_of(self, line: str) -> list[float]:
+        with self._lock:
+            return [t for t, m in self.messages if m == line]
+
+    def lines(self) -> list[str]:
+        with self._lock:
+            return [m for _, m in self.messages]
+
+    def wait_for(self, line: str, timeout: float, after: float = -1.0) -> float | None:
+        """Monotonic time `line` arrived (after `after`), or None once `timeout` has passed."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            hits = [t for t in self.times_of(line) if t > after]
+            if hits:
+                return hits[0]
+            time.sleep(0.01)
+        return None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self._sock.close()
+        shutil.rmtree(self.directory, ignore_errors=True)
+
+
+def machine_values(t: float) -> dict[str, dict[str, float]]:
+    """A slow, plausible pattern: travel forward, then a dig, repeating every 10 s."""
+    digging = (t % 10.0) > 6.0
+    return {
+        "WL_Hydraulics": {
+            "BucketCylPressureDiff": 160.0 if digging else 30.0,
+            "BoomCylPressureDiff": 90.0 if digging else 80.0,
+        },
+        "WL_Drive": {
+            "VehicleSpeed": 1.5 if digging else 7.0,
+            "DriveCircuitPressureDiff": 220.0 if digging else 60.0,
+            "DirectionSelector": 1,
+        },
+    }
+
+
+class MachinePlayer:
+    """The machine's controllers: both messages every 20 ms on their own counters."""
+
+    PERIOD_S = 0.02
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        values: Callable[[float], dict[str, dict[str, float]]] = machine_values,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.values = values
+        self.sent = 0
+        self._ids = {name: codec.frame_id(name) for name in ("WL_Hydraulics", "WL_Drive")}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="machine", daemon=True)
+
+    def start(self) -> MachinePlayer:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        counter = 0
+        start = time.monotonic()
+        next_t = start
+        while not self._stop.is_set():
+            for name, values in self.values(next_t - start).items():
+                data = self.codec.encode(name, values, counter)
+                try:
+                    self.bus.send(
+                        can.Message(arbitration_id=self._ids[name], data=data, is_extended_id=True)
+                    )
+                    self.sent += 1
+                except can.CanError:
+                    pass
+            counter = (counter + 1) % 16
+            next_t += self.PERIOD_S
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()  # fell behind (loaded machine): do not burst
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+@dataclass(frozen=True)
+class Command:
+    t: float  # monotonic, when this process received it
+    values: dict[str, float]
+
+
+class BusRecorder:
+    """Every GW_PhaseCommand seen on the bus, decoded and E2E-checked."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.commands: list[Command] = []
+        self.bad_frames = 0
+        self._pgn = codec.pgn(COMMAND_MESSAGE)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+
+    def start(self) -> BusRecorder:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=0.05)
+            except (can.CanError, OSError):
+                return
+            if msg is None or ((msg.arbitration_id >> 8) & 0xFFFF) != self._pgn:
+                continue
+            now = time.monotonic()
+            result = self.codec.decode(
+                msg.arbitration_id, bytes(msg.data), is_extended=msg.is_extended_id
+            )
+            with self._lock:
+                if isinstance(result, Decoded):
+                    self.commands.append(Command(now, dict(result.values)))
+                else:
+                    self.bad_frames += 1
+
+    def snapshot(self) -> list[Command]:
+        with self._lock:
+            return list(self.commands)
+
+    def wait_for(self, predicate: Callable[[Command], bool], timeout: float) -> Command | None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for command in self.snapshot():
+                if predicate(command):
+                    return command
+            time.sleep(0.01)
+        return None
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def write_config(path: Path, port: int, model: Path | None, extra: str = "") -> Path:
+    """A config.toml for the multicast test bus (the shipped one is for can0)."""
+    lines = [
+        "[bus]",
+        'interface = "udp_multicast"',
+        f'channel = "{MULTICAST_GROUP}"',
+        "",
+        "[bus.options]",
+        f"port = {port}",
+        "",
+    ]
+    if model is not None:
+        lines += ["[model]", f'path = "{model}"', ""]
+    lines += ["[log]", 'level = "info"', 'format = "json"', ""]
+    path.write_text("\n".join(lines) + extra)
+    return path
+
+
+def start_service(
+    config: Path,
+    notify_path: str | None,
+    watchdog_usec: int | None,
+    extra_env: dict[str, str] | None = None,
+) -> subprocess.Popen[str]:
+    """`python -m can_gateway run --config FILE` with systemd's environment."""
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("CAN_GATEWAY_", "NOTIFY_SOCKET", "WATCHDOG_"))
+    }
+    env["PYTHONUNBUFFERED"] = "1"
+    if notify_path is not None:
+        env["NOTIFY_SOCKET"] = notify_path
+    if watchdog_usec is not None:
+        env["WATCHDOG_USEC"] = str(watchdog_usec)
+        # systemd sets WATCHDOG_PID to the main PID; the subprocess is the main
+        # process here, which only exists after Popen, so leave it unset (allowed).
+    env.update(extra_env or {})
+    return subprocess.Popen(
+        [sys.executable, "-m", "can_gateway", "run", "--config", str(config)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def stop_service(
+    proc: subprocess.Popen[str], sig: int = signal.SIGTERM, timeout: float = 5.0
+) -> tuple[int, float, str, str]:
+    """Send `sig`; (exit status, seconds until exit, stdout, stderr). Kills after `timeout`."""
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        return -9, time.monotonic() - sent, out, err
+    return proc.returncode, time.monotonic() - sent, out, err
+
+
+def rss_kib(pid: int) -> tuple[int, int]:
+    """(VmRSS, VmHWM) of a process in KiB, from /proc."""
+    fields = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, value = line.partition(":")
+        if key in ("VmRSS", "VmHWM"):
+            fields[key] = int(value.split()[0])
+    return fields["VmRSS"], fields["VmHWM"]
