@@ -257,3 +257,18 @@ def test_account_respects_regen_off_limit_and_gaps() -> None:
     # NaN speed is skipped, not integrated.
     limited.update(float(t[-1]) + 0.02, "travel", True, float("nan"))
     assert math.isfinite(limited.cycle_energy_j)
+
+
+def test_nominal_lift_energy_is_load_weight_times_height() -> None:
+    # (4 t + 1.3 t) x g x 2.6 m.
+    assert energy.nominal_lift_energy_j() == pytest.approx(5_300 * GRAVITY_MPS2 * 2.6)
+    assert energy.nominal_lift_energy_j(payload_kg=0.0) < energy.nominal_lift_energy_j()
+
+
+def test_recovered_power_is_the_smaller_flow_where_enabled() -> None:
+    braking = np.array([0.0, 10_000.0, 10_000.0, 50_000.0, 50_000.0])
+    lift = np.array([20_000.0, 0.0, 20_000.0, 8_000.0, 8_000.0])
+    allowed = np.array([True, True, True, True, False])
+    p = energy.recovered_power_w(braking, lift, allowed)
+    # lift shaft power = lift / 0.8; braking x 0.6272.
+    assert p.tolist() == pytest.approx([0.0, 0.0, 6_272.0, 10_000.0, 0.0])

@@ -138,6 +138,20 @@ def lift_shaft_energy_j(
     return max(0.0, lift_energy_at_cylinder_j) / params.work_pump_efficiency
 
 
+def nominal_lift_energy_j(
+    payload_kg: float = PAPER_MACHINE.material_mass_kg,
+    lift_height_m: float = 2.6,
+    boom_and_bucket_kg: float = 1_300.0,
+) -> float:
+    """Lift energy at the boom cylinder of a truck-loading lift: load from carry to dump height.
+
+    A prior for the strategy's remaining lift energy when nothing better is
+    known (the boom height is not on the bus): 4 t of material plus the
+    boom's and bucket's share raised 2.6 m (carry ~0.8 m to dump ~3.4 m).
+    """
+    return lift_energy_j(max(0.0, payload_kg) + boom_and_bucket_kg, lift_height_m)
+
+
 @dataclass(frozen=True)
 class StopRecovery:
     """What one constant-deceleration stop from `speed_mps` can recover."""
@@ -321,6 +335,22 @@ def efficiency_gain_pct(input_without_regen_j: float, recovered_j: float) -> flo
     return 100.0 * (input_without_regen_j / remaining - 1.0)
 
 
+def recovered_power_w(
+    braking_wheel_power_w: npt.ArrayLike,
+    lift_hydraulic_power_w: npt.ArrayLike,
+    regen_allowed: npt.ArrayLike | None = None,
+    params: MachineParams = PAPER_MACHINE,
+) -> FloatArray:
+    """Per sample: min(braking power x chain, lift shaft power) where regeneration is enabled."""
+    braking = np.maximum(np.asarray(braking_wheel_power_w, dtype=np.float64), 0.0)
+    lift_shaft = np.maximum(np.asarray(lift_hydraulic_power_w, dtype=np.float64), 0.0)
+    lift_shaft = lift_shaft / params.work_pump_efficiency
+    power = np.minimum(braking * params.regen_chain_efficiency, lift_shaft)
+    if regen_allowed is not None:
+        power = np.where(np.asarray(regen_allowed, dtype=bool), power, 0.0)
+    return power
+
+
 def energy_flows(
     t_s: npt.ArrayLike,
     velocity_mps: npt.ArrayLike,
@@ -376,9 +406,7 @@ def energy_flows(
     traction_shaft = np.maximum(wheel, 0.0) / params.drive_efficiency
     braking = np.maximum(-wheel, 0.0)
     lift_shaft = np.maximum(lift, 0.0) / params.work_pump_efficiency
-    recovered = np.where(
-        allowed, np.minimum(braking * params.regen_chain_efficiency, lift_shaft), 0.0
-    )
+    recovered = recovered_power_w(braking, lift, allowed, params)
     return EnergyFlows(
         friction=friction,
         wheel_power_w=wheel,
