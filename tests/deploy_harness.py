@@ -52,13 +52,21 @@ def open_bus(port: int) -> can.BusABC:
 class NotifyListener:
     """systemd's side of sd_notify: a datagram socket at a short path."""
 
+    # An abstract socket ('@name' in NOTIFY_SOCKET) is seen through any mount
+    # namespace, so it also reaches a service in the test sandbox.
+    abstract: bool = False
     directory: str = field(default_factory=lambda: tempfile.mkdtemp(prefix="cgw", dir="/tmp"))
     messages: list[tuple[float, str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.path = os.path.join(self.directory, "notify")
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self._sock.bind(self.path)
+        if self.abstract:
+            name = f"can-gateway-test-{os.getpid()}-{id(self)}"
+            self.path = "@" + name
+            self._sock.bind(b"\0" + name.encode())
+        else:
+            self.path = os.path.join(self.directory, "notify")
+            self._sock.bind(self.path)
         self._sock.settimeout(0.05)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -246,28 +254,58 @@ def write_config(path: Path, port: int, model: Path | None, extra: str = "") -> 
     return path
 
 
+def unit_environment(unit: Path = ROOT / "deploy" / "can-gateway.service") -> dict[str, str]:
+    """The Environment= assignments of the unit, so the tests run with what systemd sets."""
+    env: dict[str, str] = {}
+    for line in unit.read_text().splitlines():
+        if line.startswith("Environment="):
+            for item in line[len("Environment=") :].split():
+                key, _, value = item.partition("=")
+                env[key] = value
+    return env
+
+
+# Runs argv[1:] after prctl(PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN): the kernel's
+# MemoryDenyWriteExecute, kept across execve (Linux >= 6.3).
+MDWE_EXEC = (
+    "import ctypes, os, sys\n"
+    "if ctypes.CDLL(None, use_errno=True).prctl(65, 1, 0, 0, 0) != 0:\n"
+    "    sys.exit(f'PR_SET_MDWE failed: {os.strerror(ctypes.get_errno())}')\n"
+    "os.execv(sys.argv[1], sys.argv[1:])\n"
+)
+
+
+def mdwe_supported() -> bool:
+    probe = "import ctypes, sys; sys.exit(ctypes.CDLL(None).prctl(65, 1, 0, 0, 0) != 0)"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
 def start_service(
     config: Path,
     notify_path: str | None,
     watchdog_usec: int | None,
     extra_env: dict[str, str] | None = None,
+    prefix: tuple[str, ...] = (),
 ) -> subprocess.Popen[str]:
-    """`python -m can_gateway run --config FILE` with systemd's environment."""
+    """`python -m can_gateway run --config FILE` with the unit's environment and systemd's.
+
+    `prefix` wraps the command (the sandbox launcher, the MDWE exec).
+    """
     env = {
         k: v
         for k, v in os.environ.items()
         if not k.startswith(("CAN_GATEWAY_", "NOTIFY_SOCKET", "WATCHDOG_"))
     }
-    env["PYTHONUNBUFFERED"] = "1"
+    env.update(unit_environment())
     if notify_path is not None:
         env["NOTIFY_SOCKET"] = notify_path
     if watchdog_usec is not None:
         env["WATCHDOG_USEC"] = str(watchdog_usec)
-        # systemd sets WATCHDOG_PID to the main PID; the subprocess is the main
-        # process here, which only exists after Popen, so leave it unset (allowed).
+        # systemd also sets WATCHDOG_PID to the main PID, which is only known
+        # after the spawn here; sd_watchdog_enabled(3) accepts it unset.
     env.update(extra_env or {})
     return subprocess.Popen(
-        [sys.executable, "-m", "can_gateway", "run", "--config", str(config)],
+        [*prefix, sys.executable, "-m", "can_gateway", "run", "--config", str(config)],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
