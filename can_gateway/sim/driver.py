@@ -582,15 +582,17 @@ class CycleDriver:
         # creeping up to the truck at first; some drivers back off while still rolling back
         velocity = np.zeros(n)
         if rng.random() < 0.5:
-            creep_n = len(dump) // 2
-            velocity[:creep_n] = rng.uniform(0.05, 0.25) * np.sin(
-                np.pi * np.arange(creep_n) / creep_n
-            )
+            creep_n = min(n, max(len(dump) // 2, 50))
+            creep = np.sin(np.pi * (np.arange(creep_n) + 0.5) / creep_n) ** 2
+            velocity[:creep_n] = rng.uniform(0.05, 0.2) * creep
         selector = np.full(n, plan.selector)
         if rng.random() < p.reverse_in_return:
             back_n = len(ret) // 2
             selector[n - back_n :] = _R
-            velocity[n - back_n :] = -rng.uniform(0.3, 0.6) * ease(back_n) * p.reverse_kmh * KMH
+            v_back = min(
+                rng.uniform(0.3, 0.6) * p.reverse_kmh * KMH, p.accel_mps2 * back_n * DT / 1.5
+            )
+            velocity[n - back_n :] = -v_back * ease(back_n)
         end_stop = np.zeros(n)
         stop_at = int(np.argmin(dump))
         k = min(5, n - stop_at)  # the bucket hits its dump end stop

@@ -124,7 +124,9 @@ def machine_states(
     # The heap absorbs the push beyond what motion needs; never more traction than adhesion allows.
     pushing = push_n > 0
     drive_force = np.where(
-        pushing, np.maximum(motion_force, np.minimum(push_n, p.max_traction_n)), motion_force
+        pushing,
+        np.maximum(motion_force, np.minimum(push_n, p.adhesion * mass * GRAVITY)),
+        motion_force,
     )
     heap_force = drive_force - motion_force
     # Direction of travel; at standstill the one the selector asks for (neutral: the force's).

@@ -10,7 +10,7 @@ same arguments give the same arrays, bit for bit.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -78,6 +78,28 @@ class SimulationResult:
 
     def signal(self, name: str) -> npt.NDArray[np.float64]:
         return self.signals[:, INPUT_SIGNALS.index(name)]
+
+    def slice(self, start: int, stop: int) -> SimulationResult:
+        """Samples start..stop-1 (e.g. a few seconds for a quick test); cycles cut to the window."""
+        start, stop, _ = slice(start, stop).indices(len(self.t))
+        infos = [
+            replace(c, start=max(c.start, start) - start, end=min(c.end, stop) - start)
+            for c in self.cycles_info
+            if c.end > start and c.start < stop
+        ]
+        return SimulationResult(
+            t=self.t[start:stop],
+            signals=self.signals[start:stop],
+            phase=self.phase[start:stop],
+            phase_clean=self.phase_clean[start:stop],
+            cycle=self.cycle[start:stop],
+            cycles_info=infos,
+            state={k: v[start:stop] for k, v in self.state.items()},
+            driver=self.driver[start:stop],
+            seed=self.seed,
+            label_noise=self.label_noise,
+            params=self.params,
+        )
 
 
 @dataclass

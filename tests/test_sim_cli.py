@@ -1,0 +1,70 @@
+"""`can-gateway simulate` end to end, as a user runs it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+
+from can_gateway.sim import read_truth_csv
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "can_gateway", "simulate", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_simulate_writes_log_and_truth(tmp_path: Path) -> None:
+    out = tmp_path / "x"
+    proc = run("--out", str(out), "--cycles", "3", "--seed", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "samples" in proc.stdout and "loading" in proc.stdout and "frames" in proc.stdout
+    t, phase, signals = read_truth_csv(out / "truth.csv")
+    with can.CanutilsLogReader(str(out / "bus.log")) as reader:
+        frames = sum(1 for _ in reader)
+    assert frames == 2 * len(t) and len(t) > 3 * 20 * 50
+    assert f"{frames} frames" in proc.stdout
+    assert not (out / "signals.png").exists()
+
+
+def test_simulate_options_and_plot(tmp_path: Path) -> None:
+    out = tmp_path / "y"
+    proc = run(
+        "--out",
+        str(out),
+        "--cycles",
+        "1",
+        "--seed",
+        "2",
+        "--driver",
+        "novice",
+        "--material",
+        "wet",
+        "--distance",
+        "12",
+        "--label-noise",
+        "0.05",
+        "--plot",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "signals.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "label noise 5.0 %" in proc.stdout
+
+
+def test_bad_options_give_one_line_errors(tmp_path: Path) -> None:
+    for args in (["--cycles", "0"], ["--label-noise", "1.5"], ["--distance", "1"]):
+        proc = run("--out", str(tmp_path / "z"), *args)
+        assert proc.returncode == 2, args
+        assert (
+            proc.stderr.strip().count("\n") == 0
+            and "error" in proc.stderr
+            and "Traceback" not in proc.stderr
+        )
+    proc = run("--out", str(tmp_path / "z"), "--driver", "nobody")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
