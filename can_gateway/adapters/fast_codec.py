@@ -1,0 +1,139 @@
+"""Hot-path decode and encode, precompiled from the cantools database.
+
+cantools' generic decode costs tens of microseconds per frame, which dominates
+replay of long logs. This adapter reads each message's signal layout once
+(start bit, length, sign, scale, offset, range) and then decodes with one
+int.from_bytes and shifts. It returns exactly what `Codec.decode` returns
+(a test holds it to that on random payloads); messages whose layout it does
+not cover (big-endian or float signals, multiplexing) go to cantools.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from can_gateway.adapters.codec import E2E_SIGNALS, Codec, Decoded, Rejected, RejectReason
+from can_gateway.core import e2e
+
+
+@dataclass(frozen=True, slots=True)
+class _SignalLayout:
+    name: str
+    start: int
+    mask: int
+    sign_bit: int  # 0 when unsigned
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+
+
+@dataclass(frozen=True, slots=True)
+class _MessageLayout:
+    name: str
+    length: int
+    pgn: int
+    signals: tuple[_SignalLayout, ...]  # without Counter and Checksum
+    raw_signals: tuple[_SignalLayout, ...]  # all signals, for encoding
+    padding: int  # bits no signal uses; cantools (padding=True) sends them as 1
+
+
+def _layout(codec: Codec, name: str) -> _MessageLayout | None:
+    message = codec.message(name)
+    if message.is_multiplexed():
+        return None
+    all_signals = []
+    for s in message.signals:
+        if s.byte_order != "little_endian" or s.is_float:
+            return None
+        all_signals.append(
+            _SignalLayout(
+                name=s.name,
+                start=s.start,
+                mask=(1 << s.length) - 1,
+                sign_bit=(1 << (s.length - 1)) if s.is_signed else 0,
+                scale=float(s.scale),
+                offset=float(s.offset),
+                minimum=float(s.minimum) if s.minimum is not None else -math.inf,
+                maximum=float(s.maximum) if s.maximum is not None else math.inf,
+            )
+        )
+    data_signals = tuple(s for s in all_signals if s.name not in E2E_SIGNALS)
+    used = 0
+    for layout in all_signals:
+        used |= layout.mask << layout.start
+    padding = ((1 << (8 * message.length)) - 1) & ~used
+    return _MessageLayout(
+        name, message.length, codec.pgn(name), data_signals, tuple(all_signals), padding
+    )
+
+
+class FastCodec:
+    """Same contract as `Codec.decode` / `Codec.encode`, precompiled for little-endian integer layouts."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._by_pgn: dict[int, _MessageLayout | None] = {}
+        self._by_name: dict[str, _MessageLayout | None] = {}
+        for message in codec.db.messages:
+            layout = _layout(codec, message.name)
+            self._by_name[message.name] = layout
+            if message.is_extended_frame:
+                self._by_pgn[e2e.pgn_of(message.frame_id)] = layout
+
+    def decode(
+        self,
+        can_id: int,
+        data: bytes | bytearray,
+        *,
+        is_extended: bool = True,
+        is_remote: bool = False,
+        is_error: bool = False,
+    ) -> Decoded | Rejected:
+        if is_error or not is_extended:
+            return self.codec.decode(
+                can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
+            )
+        pgn = e2e.pgn_of(can_id)
+        layout = self._by_pgn.get(pgn)
+        if layout is None:  # unknown id, or a layout only cantools handles
+            return self.codec.decode(
+                can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
+            )
+        if is_remote:
+            return Rejected(RejectReason.REMOTE_FRAME, layout.name)
+        if len(data) != layout.length:
+            return Rejected(RejectReason.WRONG_LENGTH, layout.name, f"{len(data)} bytes")
+        if not e2e.checksum_ok(pgn, data):
+            return Rejected(RejectReason.BAD_CRC, layout.name)
+        raw = int.from_bytes(data, "little")
+        values: dict[str, float] = {}
+        for s in layout.signals:
+            v = (raw >> s.start) & s.mask
+            if s.sign_bit and v & s.sign_bit:
+                v -= s.sign_bit << 1
+            value = v * s.scale + s.offset
+            if value < s.minimum or value > s.maximum:
+                return Rejected(RejectReason.OUT_OF_RANGE, layout.name, f"{s.name}={value}")
+            values[s.name] = value
+        return Decoded(layout.name, values, data[e2e.COUNTER_BYTE] & 0x0F, can_id & 0xFF)
+
+    def encode(self, name: str, values: dict[str, float], counter: int) -> bytes:
+        """Physical values -> 8 bytes with counter and CRC; raises ValueError outside the DBC ranges."""
+        layout = self._by_name.get(name)
+        if layout is None:
+            return self.codec.encode(name, values, counter)
+        raw = layout.padding
+        for s in layout.raw_signals:
+            if s.name == "Counter":
+                value: float = counter
+            elif s.name == "Checksum":
+                continue
+            else:
+                value = values[s.name]
+                if not s.minimum <= value <= s.maximum:
+                    raise ValueError(f"{name}.{s.name}={value} outside [{s.minimum}, {s.maximum}]")
+            v = round((value - s.offset) / s.scale)
+            raw |= (v & s.mask) << s.start
+        return e2e.protect(layout.pgn, bytearray(raw.to_bytes(layout.length, "little")), counter)

@@ -1,0 +1,125 @@
+"""Bus log files in and out: candump `-L` fast, every other python-can format via can.LogReader.
+
+Frames come out as plain tuples `(t, can_id, data, is_extended, is_remote,
+is_error)`, the arguments of `Pipeline.on_frame`, so replay builds no
+python-can Message objects for candump logs (the common case, and the hot
+path of a long replay). A test holds the fast reader to can.LogReader.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, NamedTuple
+
+CAN_ERR_FLAG = 0x20000000
+CAN_RTR_FLAG = 0x40000000
+CAN_EFF_MASK = 0x1FFFFFFF
+
+
+class Frame(NamedTuple):
+    t: float
+    can_id: int
+    data: bytes
+    is_extended: bool
+    is_remote: bool
+    is_error: bool
+
+
+class LogFormatError(ValueError):
+    """A log that cannot be read; one line naming the file and line."""
+
+
+def _is_candump(path: Path) -> bool:
+    return path.suffix.lower() == ".log"
+
+
+def read_frames(path: str | Path, progress: list[int] | None = None) -> Iterator[Frame]:
+    """Frames of a bus log in file order; `progress[0]` tracks bytes read (candump only)."""
+    p = Path(path)
+    if not p.is_file():
+        raise LogFormatError(f"{p}: no such log file")
+    if _is_candump(p):
+        return _read_candump(p, progress)
+    return _read_python_can(p)
+
+
+def _read_candump(path: Path, progress: list[int] | None) -> Iterator[Frame]:
+    with path.open("rb") as f:
+        for lineno, raw in enumerate(f, 1):
+            if progress is not None:
+                progress[0] += len(raw)
+            line = raw.strip()
+            if not line or line.startswith(b"#"):
+                continue
+            try:
+                stamp, _channel, frame = line.split()[:3]
+                ident, _, payload = frame.partition(b"#")
+                can_id = int(ident, 16)
+                t = float(stamp[1:-1])
+            except ValueError:
+                raise LogFormatError(
+                    f"{path}:{lineno}: not a candump -L line: {line[:60]!r}"
+                ) from None
+            is_remote = False
+            if payload[:1] == b"#":  # CAN FD: '##<flags><data>'
+                payload = payload[2:]
+            elif payload[:1] in (b"R", b"r"):
+                is_remote = True
+                payload = b""
+            try:
+                data = bytes.fromhex(payload.decode("ascii"))
+            except ValueError:
+                raise LogFormatError(f"{path}:{lineno}: bad data field {payload[:40]!r}") from None
+            is_error = bool(can_id & CAN_ERR_FLAG)
+            yield Frame(t, can_id & CAN_EFF_MASK, data, len(ident) > 3, is_remote, is_error)
+
+
+def _read_python_can(path: Path) -> Iterator[Frame]:
+    import can
+
+    try:
+        reader = can.LogReader(str(path))
+    except (ValueError, NotImplementedError) as exc:
+        raise LogFormatError(f"{path}: {exc}") from None
+    with reader:
+        try:
+            for msg in reader:
+                yield Frame(
+                    float(msg.timestamp),
+                    int(msg.arbitration_id),
+                    bytes(msg.data or b""),
+                    bool(msg.is_extended_id),
+                    bool(msg.is_remote_frame),
+                    bool(msg.is_error_frame),
+                )
+        except (ValueError, KeyError, IndexError) as exc:  # parsers raise these on a damaged file
+            raise LogFormatError(f"{path}: damaged log: {exc}") from None
+
+
+def candump_line(
+    t: float, can_id: int, data: bytes, channel: str = "can0", is_extended: bool = True
+) -> str:
+    ident = f"{can_id:08X}" if is_extended else f"{can_id:03X}"
+    return f"({t:.6f}) {channel} {ident}#{data.hex().upper()}\n"
+
+
+class CandumpWriter:
+    """Writes frames in candump -L format (what `candump -L` and can.LogReader read)."""
+
+    def __init__(self, path: str | Path, channel: str = "can0") -> None:
+        self.path = Path(path)
+        self.channel = channel
+        self._f: IO[str] = self.path.open("w", encoding="ascii", buffering=1 << 16)
+
+    def write(self, t: float, can_id: int, data: bytes, is_extended: bool = True) -> None:
+        self._f.write(candump_line(t, can_id, data, self.channel, is_extended))
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> CandumpWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,312 @@
+"""`can-gateway replay LOG`: the live pipeline over a bus log, on the log's clock."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+HELP = "run the live pipeline over a bus log (candump -L .log, .asc, .blf, .trc, ... )"
+
+# Windows scored per model call when replaying as fast as possible; the decisions are
+# those of one call per tick (the pipeline's two-stage tick), only cheaper.
+REPLAY_BATCH = 128
+PROGRESS_MIN_BYTES = 4 << 20  # show progress only for logs of some size
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "log", type=Path, help="bus log: candump -L .log or any format python-can reads"
+    )
+    parser.add_argument("--realtime", action="store_true", help="keep the log's original timing")
+    parser.add_argument("--out", type=Path, help="write the decisions as JSON Lines")
+    parser.add_argument(
+        "--tx-log",
+        type=Path,
+        help="write every frame the gateway would send (candump -L, log clock)",
+    )
+    parser.add_argument(
+        "--model", help="ONNX model (its .onnx.json sidecar beside it); default: the shipped model"
+    )
+    parser.add_argument("--config", type=Path, help="settings TOML (same file as `run`)")
+    parser.add_argument(
+        "--truth", type=Path, help="truth.csv of a simulated log: print accuracy against it"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress, no summary")
+
+
+@dataclass
+class ReplayStats:
+    decisions: int = 0
+    commands: int = 0
+    first_t: float | None = None
+    last_t: float | None = None
+    wall_s: float = 0.0
+    events: list[Any] = field(default_factory=list)
+
+    @property
+    def log_s(self) -> float:
+        if self.first_t is None or self.last_t is None:
+            return 0.0
+        return self.last_t - self.first_t
+
+
+def decision_line(d: dict[str, Any]) -> str:
+    """One decisions-JSONL line (DESIGN.md contract), formatted without json.dumps on the hot path."""
+    raw = d["raw_phase"]
+    fault = d["fault"]
+    return (
+        f'{{"t": {d["t"]:.6f}, "phase": "{d["phase"]}", "raw_phase": {"null" if raw is None else chr(34) + raw + chr(34)}, '
+        f'"confidence": {d["confidence"]:.4f}, "regen": {"true" if d["regen"] else "false"}, '
+        f'"fault": {"null" if fault is None else json.dumps(fault)}}}\n'
+    )
+
+
+def replay_frames(
+    pipeline: Any,
+    frames: Iterable[Any],
+    *,
+    on_decision: Callable[[dict[str, Any]], None] | None = None,
+    on_command: Callable[[float, int, bytes], None] | None = None,
+    realtime: bool = False,
+    start_t: float | None = None,
+    batch: int = 1,
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+) -> ReplayStats:
+    """Feed frames (t, can_id, data, is_extended, is_remote, is_error) through a TickDriver.
+
+    `start_t` anchors the tick grid before the first frame (to reproduce a live
+    run that started ticking before its first frame arrived).
+    """
+    from can_gateway.pipeline import TickDriver
+
+    driver = TickDriver(pipeline, batch=batch)
+    if start_t is not None:
+        driver.start(start_t)
+    stats = ReplayStats()
+    wall0 = clock()
+    log0: float | None = None
+
+    def emit(results: list[Any]) -> None:
+        for r in results:
+            stats.decisions += 1
+            if on_decision is not None:
+                on_decision(r.decision)
+            if r.command is not None:
+                stats.commands += 1
+                if on_command is not None:
+                    on_command(
+                        round(r.decision["t"] + pipeline.period, 6), r.command[0], r.command[1]
+                    )
+
+    for t, can_id, data, is_extended, is_remote, is_error in frames:
+        if stats.first_t is None:
+            stats.first_t = t
+            log0 = t
+        if realtime and log0 is not None:
+            ahead = (t - log0) - (clock() - wall0)
+            if ahead > 0:
+                sleep(ahead)
+        results = driver.frame(
+            t, can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
+        )
+        if results:
+            emit(results)
+        stats.last_t = t
+    emit(driver.finish())
+    stats.wall_s = clock() - wall0
+    stats.events = pipeline.drain_events()
+    return stats
+
+
+def _progress(total: int, quiet: bool) -> tuple[list[int], Callable[[], None], Callable[[], None]]:
+    """A byte counter the reader advances, plus update/close callbacks (tqdm if installed)."""
+    counter = [0]
+    if quiet or total < PROGRESS_MIN_BYTES:
+        return counter, lambda: None, lambda: None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        state = {"next": 0.0}
+
+        def update() -> None:
+            now = time.monotonic()
+            if now >= state["next"]:
+                state["next"] = now + 1.0
+                print(
+                    f"\rreplay: {100.0 * counter[0] / total:5.1f} %",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+        return counter, update, lambda: print("", file=sys.stderr)
+    bar = tqdm(
+        total=total,
+        unit="B",
+        unit_scale=True,
+        desc="replay",
+        file=sys.stderr,
+        leave=False,
+        mininterval=0.5,
+    )
+
+    def update_bar() -> None:
+        bar.update(counter[0] - bar.n)
+
+    return counter, update_bar, bar.close
+
+
+def _with_updates(
+    frames: Iterator[Any], update: Callable[[], None], every: int = 4096
+) -> Iterator[Any]:
+    for i, frame in enumerate(frames):
+        if i % every == 0:
+            update()
+        yield frame
+
+
+def read_truth(path: Path) -> tuple[list[float], list[str]]:
+    """t and phase label columns of a simulator truth.csv."""
+    import csv
+
+    try:
+        with path.open(newline="") as f:
+            rows = csv.DictReader(f)
+            ts, phases = [], []
+            for row in rows:
+                ts.append(float(row["t"]))
+                phases.append(row["phase"].strip())
+    except (OSError, KeyError, ValueError) as exc:
+        from can_gateway.cli import CliError
+
+        raise CliError(f"{path}: not a truth.csv with columns t, phase: {exc}") from None
+    return ts, phases
+
+
+def score_against_truth(
+    decisions: list[tuple[float, str]], truth_t: list[float], truth_phase: list[str], period: float
+) -> dict[str, Any]:
+    """Accuracy of the supervised phase, matching each decision to the truth sample at its time."""
+    if not truth_t:
+        return {"matched": 0, "accuracy": 0.0, "direct_switches": 0}
+    t0 = truth_t[0]
+    n = len(truth_t)
+    matched = correct = 0
+    for t, phase in decisions:
+        k = round((t - t0) / period)
+        if 0 <= k < n and abs(truth_t[k] - t) < period / 2:
+            matched += 1
+            correct += phase == truth_phase[k]
+    switches = 0
+    previous = None
+    for _, phase in decisions:
+        if {previous, phase} == {"loading", "unloading"}:
+            switches += 1
+        previous = phase
+    return {
+        "matched": matched,
+        "truth_samples": n,
+        "accuracy": correct / matched if matched else 0.0,
+        "direct_switches": switches,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from can_gateway.adapters.logfile import CandumpWriter, LogFormatError, read_frames
+    from can_gateway.cli import CliError
+    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.runtime import StartupError, build_pipeline
+
+    try:
+        settings = load_settings(args.config)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    if not args.log.is_file():
+        raise CliError(f"{args.log}: no such log file")
+    try:
+        pipeline = build_pipeline(settings, args.model)
+    except StartupError as exc:
+        raise CliError(str(exc)) from None
+
+    out: IO[str] | None = None
+    tx: CandumpWriter | None = None
+    truth = read_truth(args.truth) if args.truth else None
+    phases_seen: list[tuple[float, str]] = []
+    try:
+        out = args.out.open("w", encoding="utf-8", buffering=1 << 16) if args.out else None
+        tx = CandumpWriter(args.tx_log) if args.tx_log else None
+    except OSError as exc:
+        raise CliError(f"cannot write output: {exc}") from None
+
+    write = out.write if out is not None else None
+
+    def on_decision(d: dict[str, Any]) -> None:
+        if write is not None:
+            write(decision_line(d))
+        if truth is not None:
+            phases_seen.append((d["t"], d["phase"]))
+
+    progress, update, close_progress = _progress(args.log.stat().st_size, args.quiet)
+    try:
+        frames = read_frames(args.log, progress)
+        stats = replay_frames(
+            pipeline,
+            _with_updates(frames, update),
+            on_decision=on_decision,
+            on_command=tx.write if tx is not None else None,
+            realtime=args.realtime,
+            batch=1 if args.realtime else REPLAY_BATCH,
+        )
+    except LogFormatError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        close_progress()
+        if out is not None:
+            out.close()
+        if tx is not None:
+            tx.close()
+
+    if not args.quiet:
+        print_summary(pipeline, stats, sys.stdout)
+        if truth is not None:
+            score = score_against_truth(phases_seen, truth[0], truth[1], pipeline.period)
+            print(
+                f"against truth: accuracy {100 * score['accuracy']:.2f} % over {score['matched']} of "
+                f"{score['truth_samples']} samples, direct loading<->unloading switches: {score['direct_switches']}"
+            )
+    return 0
+
+
+def print_summary(pipeline: Any, stats: ReplayStats, stream: IO[str]) -> None:
+    c = pipeline.counters
+    rejected = sum(c.rejected.values())
+    print(
+        f"frames: {c.frames_in} in, {c.frames_accepted} accepted, {rejected} rejected, {c.error_frames} error frames",
+        file=stream,
+    )
+    for reason, n in sorted(c.rejected.items(), key=lambda kv: -kv[1]):
+        print(f"  rejected {reason}: {n}", file=stream)
+    print(
+        f"decisions: {stats.decisions} ({c.predictions} model runs), commands: {stats.commands}",
+        file=stream,
+    )
+    total = sum(c.phase_ticks.values()) or 1
+    parts = [
+        f"{name} {n * pipeline.period:.1f} s ({100 * n / total:.1f} %)"
+        for name, n in sorted(c.phase_ticks.items(), key=lambda kv: -kv[1])
+    ]
+    print("time per phase: " + ", ".join(parts), file=stream)
+    speed = stats.log_s / stats.wall_s if stats.wall_s > 0 else float("inf")
+    print(
+        f"log {stats.log_s:.1f} s replayed in {stats.wall_s:.2f} s: {speed:.0f}x real time",
+        file=stream,
+    )
+    for event in stats.events[:20]:
+        print(f"event at {event.t:.3f}: {event.name} {event.detail}", file=stream)

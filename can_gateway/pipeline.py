@@ -1,0 +1,741 @@
+"""The one place that wires the gateway: frames in, decisions and commands out.
+
+Synchronous, no I/O, no clock: every call takes the time as an argument. The
+live service (can_gateway.service), replay (cli/replay.py) and the tests drive
+the very same `Pipeline`, through the same `TickDriver`, so a log replayed
+gives the decisions the live gateway gave.
+
+    frame -> decode + validate (codec, source-address filter, input monitor)
+    tick  -> sample of the latest valid values -> features window -> scorer
+          -> supervisor -> strategy -> GW_PhaseCommand (counter + CRC)
+
+What does not belong here: sockets, asyncio, files, wall clocks, printing.
+Things worth telling the operator (bus fault changes, clock jumps) are queued
+as `Event`s that the caller logs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from can_gateway.adapters.codec import Codec, Decoded, Rejected, RejectReason
+from can_gateway.adapters.fast_codec import FastCodec
+from can_gateway.config import Settings
+from can_gateway.core import e2e
+from can_gateway.core.features import FeatureSpec, StreamingFeatures
+from can_gateway.core.signals import (
+    COMMAND_MESSAGE,
+    INPUT_SIGNALS,
+    MACHINE_MESSAGES,
+    SIGNAL_MESSAGE,
+    Direction,
+    Phase,
+)
+
+GATEWAY_NODE = "Gateway"
+# DBC FaultCode values (dbc/wheel_loader.dbc, GW_PhaseCommand.FaultCode).
+FAULT_VALUES = {
+    "input_timeout": 1,
+    "input_invalid": 2,
+    "model_fault": 3,
+    "bus_fault": 4,
+    "low_confidence": 5,
+    "starting": 6,
+}
+BUS_FAULT_HOLD_S = 1.0  # error frames keep RegenEnable 0 this long after the last one
+
+# SocketCAN error-frame classes (linux/can/error.h), in the identifier of an error frame.
+_CAN_ERR_CRTL = 0x004
+_CAN_ERR_BUSOFF = 0x040
+_CAN_ERR_BUSERROR = 0x080
+_CAN_ERR_RESTARTED = 0x100
+_CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20
+_CAN_ERR_CRTL_WARNING = 0x04 | 0x08
+
+
+class Scorer(Protocol):
+    def predict(self, windows: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True, slots=True)
+class TickResult:
+    decision: dict[str, Any]  # DESIGN.md decisions contract
+    command: tuple[int, bytes] | None  # (29-bit id, 8 bytes) to send, None: send nothing
+
+
+@dataclass(frozen=True, slots=True)
+class PreparedTick:
+    """What stage 1 of a tick found: the inputs' state and where its window went."""
+
+    t: float
+    sample_t: float
+    valid: bool
+    fault: str | None
+    window_row: int | None  # batch row holding this tick's window, None: no window
+    speed_kmh: float
+    accel_mps2: float
+    boom_dp_bar: float
+    direction: Direction
+    bus_fault: bool
+
+
+_PHASES = tuple(Phase)
+_DIRECTIONS = {float(d.value): d for d in Direction}
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    t: float
+    name: str
+    detail: dict[str, Any]
+
+
+def error_frame_kind(can_id: int, data: bytes | bytearray) -> str:
+    """A short name for what a python-can error frame reports."""
+    if can_id & _CAN_ERR_BUSOFF:
+        return "bus_off"
+    if can_id & _CAN_ERR_RESTARTED:
+        return "restarted"
+    if can_id & _CAN_ERR_CRTL and len(data) > 1:
+        if data[1] & _CAN_ERR_CRTL_PASSIVE:
+            return "error_passive"
+        if data[1] & _CAN_ERR_CRTL_WARNING:
+            return "error_warning"
+        return "controller_problem"
+    if can_id & _CAN_ERR_BUSERROR:
+        return "bus_error"
+    return "error_frame"
+
+
+# --------------------------------------------------------------------------- input monitor
+@dataclass(frozen=True, slots=True)
+class _Verdict:
+    reason: str
+    accepted: bool
+    message: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class _Sample:
+    values: dict[str, float] | None
+    valid: bool
+    fault: str | None
+
+
+class MinimalInputMonitor:
+    """Stand-in with the shape of can_gateway.core.monitor.InputMonitor, used when that is absent.
+
+    A message is valid for `timeout_s` after its last accepted frame; a repeated
+    counter is rejected; after any invalid sample, `recovery_samples`
+    consecutive valid samples are needed before the inputs count as valid.
+    """
+
+    def __init__(
+        self, message_names: tuple[str, ...], timeout_s: float = 0.06, recovery_samples: int = 3
+    ) -> None:
+        self.message_names = message_names
+        self.timeout_s = timeout_s
+        self.recovery_samples = recovery_samples
+        self._last_t: dict[str, float] = {}
+        self._last_counter: dict[str, int] = {}
+        self._values: dict[str, float] = {}
+        self._bus_error_t = -math.inf
+        self._good_run = 0
+
+    def on_frame(self, t: float, message: str | None, result: Decoded | Rejected) -> _Verdict:
+        if isinstance(result, Rejected):
+            if result.reason is RejectReason.ERROR_FRAME:
+                self._bus_error_t = t
+            return _Verdict(result.reason.value, False, message)
+        name = result.message
+        previous = self._last_counter.get(name)
+        if previous is not None and e2e.counter_delta(previous, result.counter) == 0:
+            return _Verdict("repeated", False, name)
+        self._last_counter[name] = result.counter
+        self._last_t[name] = t
+        self._values.update(result.values)
+        return _Verdict("ok", True, name)
+
+    def sample(self, t: float) -> _Sample:
+        fault = None
+        if t - self._bus_error_t <= 0.1:
+            fault = "bus_fault"
+        for name in self.message_names:
+            last = self._last_t.get(name)
+            if last is None:
+                fault = fault or "starting"
+            elif t - last > self.timeout_s + 1e-9:
+                fault = fault or "input_timeout"
+        if fault is not None:
+            self._good_run = 0
+            return _Sample(None, False, fault)
+        self._good_run += 1
+        if self._good_run < self.recovery_samples:
+            return _Sample(None, False, "input_invalid")
+        return _Sample(dict(self._values), True, None)
+
+    def counters(self) -> dict[str, int]:
+        return {}
+
+
+def _make_monitor(settings: Settings) -> Any:
+    period = settings.gateway.tick_period_s
+    try:
+        from can_gateway.core import monitor  # the safety engineer's E2E monitor
+    except ImportError:
+        return MinimalInputMonitor(
+            MACHINE_MESSAGES, settings.gateway.input_timeout_s, settings.gateway.recovery_samples
+        )
+    # Hand over only the settings this version of the monitor knows.
+    wanted: dict[str, Any] = {
+        "timeout_s": settings.gateway.input_timeout_s,
+        "timeout_cycles": max(1, round(settings.gateway.input_timeout_s / period)),
+        "recovery_samples": settings.gateway.recovery_samples,
+        "recovery_frames": settings.gateway.recovery_samples,
+    }
+    known = {f.name for f in dataclasses.fields(monitor.MonitorConfig)}
+    config = monitor.MonitorConfig(**{k: v for k, v in wanted.items() if k in known})
+    return monitor.InputMonitor(monitor.default_message_specs(), config)
+
+
+class _MinimalStrategy:
+    """Issue 4's floor, used only when can_gateway.core.strategy is absent: regenerate while
+    decelerating forward in travel with a loaded bucket."""
+
+    def step(
+        self,
+        t: float,
+        supervised: Any,
+        speed_kmh: float,
+        accel_mps2: float,
+        boom_dp_bar: float,
+        direction: Direction,
+        inputs_valid: bool,
+    ) -> Any:
+        enable = (
+            inputs_valid
+            and supervised.phase == Phase.TRAVEL
+            and direction == Direction.FORWARD
+            and speed_kmh > 3.0
+            and accel_mps2 < -0.3
+            and boom_dp_bar > 60.0
+        )
+        return _RegenCommand(enable, 50.0 if enable else 0.0, "minimal")
+
+
+@dataclass(frozen=True, slots=True)
+class _RegenCommand:
+    enable: bool
+    power_limit_kw: float
+    reason: str
+
+
+def _make_strategy() -> Any:
+    try:
+        from can_gateway.core.strategy import RegenStrategy, StrategyConfig
+    except ImportError:
+        return _MinimalStrategy()
+    return RegenStrategy(StrategyConfig())
+
+
+def _fault_codes() -> dict[str, Any]:
+    from can_gateway.core.supervisor import FaultCode
+
+    return {code.name.lower(): code for code in FaultCode}
+
+
+def _fault_name(fault: Any) -> str | None:
+    """None / FaultCode.NONE / 'none' -> None, anything else -> its short lower-case name."""
+    if fault is None:
+        return None
+    name = getattr(fault, "name", None)
+    text = str(name if name is not None else getattr(fault, "value", fault)).lower()
+    return None if text in ("none", "ok", "0", "") else text
+
+
+_FAULT_CODES = _fault_codes()
+
+
+# --------------------------------------------------------------------------- pipeline
+@dataclass
+class PipelineCounters:
+    frames_in: int = 0
+    frames_accepted: int = 0
+    frames_out: int = 0
+    ticks: int = 0
+    predictions: int = 0
+    error_frames: int = 0
+    model_errors: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    phase_ticks: dict[str, int] = field(default_factory=dict)
+
+    clock_events: dict[str, int] = field(default_factory=dict)
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def clock(self, event: str) -> None:
+        self.clock_events[event] = self.clock_events.get(event, 0) + 1
+
+
+class Pipeline:
+    """Frames and ticks in, decisions and commands out. Never raises on bad input."""
+
+    def __init__(
+        self,
+        config: Settings,
+        codec: Codec,
+        scorer: Scorer,
+        *,
+        spec: FeatureSpec,
+        supervisor: Any | None = None,
+        strategy: Any | None = None,
+        monitor: Any | None = None,
+        perf_counter: Callable[[], float] | None = None,
+        on_inference: Callable[[float], None] | None = None,
+        max_batch: int = 256,
+    ) -> None:
+        from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
+
+        if tuple(spec.signals) != INPUT_SIGNALS:
+            raise ValueError(
+                f"model inputs {list(spec.signals)} differ from the DBC mapping {list(INPUT_SIGNALS)}"
+            )
+        self.config = config
+        self.codec = codec
+        self.fast = FastCodec(codec)
+        self.scorer = scorer
+        self.spec = spec
+        self.period = config.gateway.tick_period_s
+        self.features = StreamingFeatures(spec)
+        self.supervisor = (
+            supervisor if supervisor is not None else PhaseSupervisor(SupervisorConfig())
+        )
+        self.strategy = strategy if strategy is not None else _make_strategy()
+        self.monitor = monitor if monitor is not None else _make_monitor(config)
+        self.counters = PipelineCounters()
+        self.events: list[Event] = []
+        self._perf = perf_counter
+        self._on_inference = on_inference
+        self._source_addresses = frozenset(config.bus.source_addresses)
+
+        self.command_id = codec.frame_id(COMMAND_MESSAGE, config.gateway.source_address)
+        self.allowed_tx_ids = frozenset(
+            codec.frame_id(m.name, config.gateway.source_address)
+            for m in codec.db.messages
+            if GATEWAY_NODE in (m.senders or [])
+        )
+        self._machine_pgns = frozenset(codec.pgn(name) for name in MACHINE_MESSAGES)
+        self._counter = 0
+        self._sample = np.zeros(len(INPUT_SIGNALS), dtype=np.float64)
+        # Model input rows: row 0 for live ticks, up to `max_batch` rows for replay batches.
+        self.max_batch = max_batch
+        self._windows = np.zeros((max_batch, spec.window, len(INPUT_SIGNALS)), dtype=np.float32)
+        self._speed_index = INPUT_SIGNALS.index("VehicleSpeed")
+        self._direction_index = INPUT_SIGNALS.index("DirectionSelector")
+        self._boom_index = INPUT_SIGNALS.index("BoomCylPressureDiff")
+        self._nan_probabilities = np.full(3, np.nan)
+        self._speed_filtered: float | None = None
+        self._accel = 0.0
+        self._accel_alpha = spec.alpha
+        self._bus_fault_until = -math.inf
+        self._bus_fault_kind: str | None = None
+        self._last_phase: str | None = None
+        self.last_decision: dict[str, Any] | None = None
+        self._now = 0.0
+
+    # ---------------------------------------------------------------- frames
+    def on_frame(
+        self,
+        t: float,
+        can_id: int,
+        data: bytes | bytearray,
+        *,
+        is_extended: bool = True,
+        is_remote: bool = False,
+        is_error: bool = False,
+    ) -> bool:
+        """Decode and validate one received frame; True when its values were taken.
+
+        Every rejected frame is counted under exactly one reason; nothing raises.
+        """
+        counters = self.counters
+        counters.frames_in += 1
+        try:
+            if is_error:
+                self._on_error_frame(t, can_id, data)
+                result: Decoded | Rejected = Rejected(RejectReason.ERROR_FRAME)
+            else:
+                result = self.fast.decode(
+                    can_id, data, is_extended=is_extended, is_remote=is_remote
+                )
+                if type(result) is Decoded:
+                    if (
+                        self._source_addresses
+                        and result.source_address not in self._source_addresses
+                    ):
+                        result = Rejected(
+                            RejectReason.SOURCE_ADDRESS,
+                            result.message,
+                            f"{result.source_address:#x}",
+                        )
+                    elif e2e.pgn_of(can_id) not in self._machine_pgns:
+                        # A DBC message that is not an input (another gateway's command): not ours to read.
+                        result = Rejected(
+                            RejectReason.UNKNOWN_ID, result.message, "not an input message"
+                        )
+            verdict = self.monitor.on_frame(t, getattr(result, "message", None), result)
+        except Exception as exc:  # one odd frame must never take the gateway down
+            counters.reject("internal_error")
+            self.events.append(Event(t, "frame_error", {"error": f"{type(exc).__name__}: {exc}"}))
+            return False
+        if type(result) is Rejected:
+            counters.reject(result.reason.value)
+            return False
+        if not verdict.accepted:
+            counters.reject(str(verdict.reason))
+            return False
+        counters.frames_accepted += 1
+        return True
+
+    def _on_error_frame(self, t: float, can_id: int, data: bytes | bytearray) -> None:
+        self.counters.error_frames += 1
+        kind = error_frame_kind(can_id, data)
+        if kind == "restarted":
+            self._bus_fault_until = -math.inf
+        else:
+            self._bus_fault_until = t + BUS_FAULT_HOLD_S
+        if kind != self._bus_fault_kind:
+            self.events.append(Event(t, "bus_fault", {"kind": kind}))
+            self._bus_fault_kind = kind
+
+    # ---------------------------------------------------------------- ticks
+    def reset_inputs(self) -> None:
+        """Forget the input history (after a clock jump): the window refills before the model runs."""
+        self.features.reset()
+        self._speed_filtered = None
+        self._accel = 0.0
+
+    def tick(self, t: float) -> TickResult:
+        """The 50 Hz step at time `t`: decides about the sample of the frames received in [t - period, t)."""
+        prepared = self.prepare(t, 0)
+        probabilities = None
+        if prepared.window_row is not None:
+            scored = self.score_rows(1)
+            probabilities = scored[0] if scored is not None else None
+        return self.decide(prepared, probabilities)
+
+    # A tick in two stages, so replay can score many windows in one model call: `prepare`
+    # depends only on frames (inputs, features), `decide` on what the model said and on
+    # the supervisor's and strategy's own state. tick() == decide(prepare(), score).
+    def prepare(self, t: float, row: int) -> PreparedTick:
+        """Stage 1: sample the inputs, push the features; a full window goes into batch row `row`."""
+        self.counters.ticks += 1
+        self._now = t
+        sample_t = round(t - self.period - self.spec.delay_s, 6)
+        try:
+            inputs = self.monitor.sample(t)
+            values, valid, fault = inputs.values, bool(inputs.valid), _fault_name(inputs.fault)
+        except Exception as exc:
+            self.events.append(Event(t, "monitor_error", {"error": f"{type(exc).__name__}: {exc}"}))
+            values, valid, fault = None, False, "input_invalid"
+        sample = self._sample
+        if valid and values is not None:
+            try:
+                for i, name in enumerate(INPUT_SIGNALS):
+                    sample[i] = values[name]
+            except (KeyError, TypeError, ValueError):
+                valid, fault = False, "input_invalid"
+        else:
+            valid = False
+        window_row = None
+        if valid:
+            window = self.features.push(sample)
+            self._update_accel(sample[self._speed_index])
+            if window is not None:
+                self._windows[row] = window
+                window_row = row
+            return PreparedTick(
+                t,
+                sample_t,
+                True,
+                fault,
+                window_row,
+                float(sample[self._speed_index]),
+                self._accel,
+                float(sample[self._boom_index]),
+                _DIRECTIONS.get(float(sample[self._direction_index]), Direction.NOT_AVAILABLE),
+                t < self._bus_fault_until,
+            )
+        self.reset_inputs()
+        return PreparedTick(
+            t,
+            sample_t,
+            False,
+            fault,
+            None,
+            0.0,
+            0.0,
+            0.0,
+            Direction.NOT_AVAILABLE,
+            t < self._bus_fault_until,
+        )
+
+    def score_rows(self, n: int) -> np.ndarray | None:
+        """Run the model over batch rows 0..n-1; None when it failed (a model fault, not a crash)."""
+        start = self._perf() if self._perf is not None else 0.0
+        try:
+            out = np.asarray(self.scorer.predict(self._windows[:n]))
+        except Exception as exc:
+            self.counters.model_errors += 1
+            self.events.append(
+                Event(self._now, "model_error", {"error": f"{type(exc).__name__}: {exc}"})
+            )
+            return None
+        if self._perf is not None and self._on_inference is not None:
+            self._on_inference((self._perf() - start) / n)
+        self.counters.predictions += n
+        if out.shape != (n, 3):
+            return None
+        return out
+
+    def decide(self, prepared: PreparedTick, probabilities: np.ndarray | None) -> TickResult:
+        """Stage 2: supervisor, strategy and the command for one prepared tick."""
+        fault = prepared.fault
+        valid = prepared.valid
+        if prepared.window_row is not None and (
+            probabilities is None or not np.isfinite(probabilities).all()
+        ):
+            fault = "model_fault"
+            probabilities = self._nan_probabilities  # the supervisor's model-fault path
+        input_fault = _FAULT_CODES.get(fault or "", _FAULT_CODES["input_invalid"])
+        sample_t = prepared.sample_t
+        supervised = self.supervisor.step(sample_t, probabilities, valid, input_fault)
+        if fault is None:
+            fault = _fault_name(supervised.fault)
+        command = self.strategy.step(
+            sample_t,
+            supervised,
+            prepared.speed_kmh,
+            prepared.accel_mps2,
+            prepared.boom_dp_bar,
+            prepared.direction,
+            valid,
+        )
+        regen = bool(command.enable) and valid
+        if prepared.bus_fault:
+            regen = False
+            fault = fault or "bus_fault"
+        elif self._bus_fault_kind is not None and prepared.t >= self._bus_fault_until:
+            self.events.append(
+                Event(prepared.t, "bus_fault_cleared", {"kind": self._bus_fault_kind})
+            )
+            self._bus_fault_kind = None
+
+        phase = _PHASES[int(supervised.phase)]
+        confidence = float(supervised.confidence)
+        if not math.isfinite(confidence):
+            confidence = 0.0
+        decision = {
+            "t": sample_t,
+            "phase": phase.label,
+            "raw_phase": _PHASES[int(supervised.raw_phase)].label,
+            "confidence": round(confidence, 4),
+            "regen": regen,
+            "fault": fault,
+        }
+        ticks = self.counters.phase_ticks
+        ticks[phase.label] = ticks.get(phase.label, 0) + 1
+        power = float(getattr(command, "power_limit_kw", 0.0) or 0.0) if regen else 0.0
+        frame = self._encode_command(
+            phase,
+            confidence,
+            regen,
+            power,
+            FAULT_VALUES.get(fault or "", 0 if fault is None else 255),
+        )
+        self.last_decision = decision
+        return TickResult(decision, frame)
+
+    def _update_accel(self, speed_kmh: float) -> None:
+        if self._speed_filtered is None:
+            self._speed_filtered = speed_kmh
+            self._accel = 0.0
+            return
+        previous = self._speed_filtered
+        self._speed_filtered = previous + self._accel_alpha * (speed_kmh - previous)
+        self._accel = (self._speed_filtered - previous) / 3.6 / self.period
+
+    def _encode_command(
+        self, phase: Phase, confidence: float, regen: bool, power_kw: float, fault_value: int
+    ) -> tuple[int, bytes] | None:
+        values = {
+            "Phase": int(phase),
+            "RegenEnable": 1 if regen else 0,
+            "PhaseConfidence": min(100.0, max(0.0, round(confidence * 200.0) / 2.0)),
+            "RegenPowerLimit": min(300.0, max(0.0, round(power_kw, 2))),
+            "FaultCode": fault_value,
+            "RecoveredEnergyCycle": 0,
+        }
+        try:
+            data = self.fast.encode(COMMAND_MESSAGE, values, self._counter)
+        except (ValueError, KeyError) as exc:
+            self.events.append(Event(self._now, "encode_error", {"error": str(exc)}))
+            return None
+        self._counter = e2e.next_counter(self._counter)
+        self.counters.frames_out += 1
+        return self.command_id, data
+
+    def safe_command(self) -> tuple[int, bytes]:
+        """Phase unknown, RegenEnable 0: the last word before the gateway goes quiet."""
+        frame = self._encode_command(Phase.UNKNOWN, 0.0, False, 0.0, 0)
+        assert frame is not None  # constant, in-range values
+        return frame
+
+    def may_send(self, can_id: int) -> bool:
+        """The gateway sends only its own DBC messages, with its own source address."""
+        return can_id in self.allowed_tx_ids
+
+    def drain_events(self) -> list[Event]:
+        events, self.events = self.events, []
+        return events
+
+    def input_signal_messages(self) -> dict[str, str]:
+        return dict(SIGNAL_MESSAGE)
+
+
+# --------------------------------------------------------------------------- tick grid
+class TickDriver:
+    """Runs a Pipeline's 50 Hz ticks on the frames' own clock; identical for live and replay.
+
+    Ticks sit on the absolute grid k * period, so live and replay of the same
+    frames tick at the same instants. Frames stamped before a tick are applied
+    before it: a tick at T decides about the frames of [T - period, T). A frame
+    stamped before a tick that already ran (late, live) is applied at that
+    tick's time, so what was applied can be replayed exactly (`recorder`).
+    Within `max_gap_s` a silent stretch gets all its ticks (a gap shows as it
+    would live); a longer gap or a backward step re-anchors the grid and resets
+    the inputs.
+    """
+
+    BACKWARD_TOLERANCE_S = 1.0
+
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        max_gap_s: float | None = None,
+        recorder: Callable[[float, int, bytes, dict[str, bool]], None] | None = None,
+        batch: int = 1,
+    ) -> None:
+        if not 1 <= batch <= pipeline.max_batch:
+            raise ValueError(f"batch must be 1..{pipeline.max_batch}")
+        self.pipeline = pipeline
+        self.batch = batch
+        self._pending: list[PreparedTick] = []
+        self._rows = 0
+        self.period = pipeline.period
+        self.max_gap_s = max_gap_s if max_gap_s is not None else pipeline.config.gateway.max_gap_s
+        self.recorder = recorder
+        self._k: int | None = None  # grid index of the next tick
+        self.last_frame_t: float | None = None
+        self.late_frames = 0
+
+    @property
+    def started(self) -> bool:
+        return self._k is not None
+
+    @property
+    def next_tick_t(self) -> float | None:
+        return None if self._k is None else round(self._k * self.period, 6)
+
+    def start(self, t: float) -> None:
+        """Anchor the grid at `t` (live: the service start); replay anchors at the first frame."""
+        self._k = math.floor(t / self.period + 1e-9) + 1
+
+    def frame(
+        self, t: float, can_id: int, data: bytes | bytearray, **flags: bool
+    ) -> list[TickResult]:
+        """Apply one frame stamped `t`; returns the results of the ticks that fell due before it."""
+        results: list[TickResult] = []
+        if not math.isfinite(t):
+            self.pipeline.counters.frames_in += 1
+            self.pipeline.counters.reject("bad_timestamp")
+            return results
+        if self._k is None:
+            self.start(t)
+        else:
+            results = self.advance(t)
+            last_tick_t = round((self._k - 1) * self.period, 6)
+            if t < last_tick_t - self.BACKWARD_TOLERANCE_S:
+                self.pipeline.events.append(
+                    Event(t, "clock_backwards", {"from": last_tick_t, "to": t})
+                )
+                self.pipeline.counters.clock("clock_backwards")
+                self.pipeline.reset_inputs()
+                self.start(t)
+            elif t < last_tick_t:
+                self.late_frames += 1
+                t = last_tick_t
+        self.last_frame_t = t
+        self.pipeline.on_frame(t, can_id, data, **flags)
+        if self.recorder is not None:
+            self.recorder(t, can_id, bytes(data), flags)
+        return results
+
+    def advance(self, now: float) -> list[TickResult]:
+        """Run every tick due at or before `now`."""
+        return list(self.iter_advance(now))
+
+    def iter_advance(self, now: float) -> Iterator[TickResult]:
+        if self._k is None:
+            return
+        first_due = self._k * self.period
+        if now - first_due > self.max_gap_s:
+            # Show the gap for max_gap_s as live would, then move the grid to `now`.
+            end = first_due + self.max_gap_s
+            while self._k * self.period <= end:
+                yield from self._tick(round(self._k * self.period, 6))
+                self._k += 1
+            self.pipeline.events.append(Event(now, "clock_jump", {"from": first_due, "to": now}))
+            self.pipeline.counters.clock("clock_jump")
+            self.pipeline.reset_inputs()
+            self.start(now)
+            return
+        while self._k * self.period <= now + 1e-9:
+            yield from self._tick(round(self._k * self.period, 6))
+            self._k += 1
+
+    def _tick(self, t: float) -> Iterator[TickResult]:
+        if self.batch == 1:
+            yield self.pipeline.tick(t)
+            return
+        prepared = self.pipeline.prepare(t, self._rows)
+        self._pending.append(prepared)
+        if prepared.window_row is not None:
+            self._rows += 1
+            if self._rows == self.batch:
+                yield from self._flush()
+
+    def _flush(self) -> Iterator[TickResult]:
+        """Stage 2 of the pending ticks, in order, after one model call for all their windows."""
+        if not self._pending:
+            return
+        scored = self.pipeline.score_rows(self._rows) if self._rows else None
+        pending, self._pending, self._rows = self._pending, [], 0
+        decide = self.pipeline.decide
+        for prepared in pending:
+            row = prepared.window_row
+            yield decide(prepared, scored[row] if scored is not None and row is not None else None)
+
+    def finish(self) -> list[TickResult]:
+        """End of a log: the tick that closes the last frame's period."""
+        results = (
+            self.advance(self.last_frame_t + self.period) if self.last_frame_t is not None else []
+        )
+        return results + list(self._flush())

@@ -1,0 +1,60 @@
+"""Assembling a Pipeline from settings: DBC, model bundle (sidecar checked), scorer.
+
+Shared by `run`, `replay` and `demo`, so all three load and check the model the
+same way. This is the I/O edge of the pipeline (files); the pipeline itself
+reads nothing.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from can_gateway.config import Settings
+
+
+class StartupError(Exception):
+    """The gateway must not start (bad model, bad DBC); one line for the user."""
+
+
+def build_pipeline(
+    settings: Settings, model: str | Path | None = None, *, metrics: Any | None = None
+) -> Any:
+    """A ready Pipeline, or StartupError with one line saying what is wrong."""
+    from can_gateway.adapters.codec import Codec
+    from can_gateway.paths import default_model
+    from can_gateway.pipeline import Pipeline
+
+    model_path = Path(model) if model is not None else settings.model.path or default_model()
+    try:
+        codec = Codec(settings.gateway.dbc)
+    except Exception as exc:  # cantools raises many types for a bad file
+        raise StartupError(
+            f"cannot load DBC {settings.gateway.dbc}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        ) from None
+    try:
+        from can_gateway.adapters.scorer import OnnxScorer, ScorerError
+        from can_gateway.model import ModelError, load_model_bundle
+    except ImportError as exc:
+        raise StartupError(f"model support is not available: {exc}") from None
+    try:
+        bundle = load_model_bundle(model_path)
+        scorer = OnnxScorer(bundle.onnx_path, threads=settings.model.threads)
+    except (ModelError, ScorerError) as exc:
+        raise StartupError(str(exc)) from None
+    if scorer.window is not None and scorer.window != bundle.spec.window:
+        raise StartupError(
+            f"model {bundle.onnx_path.name}: graph window {scorer.window} != sidecar window {bundle.spec.window}"
+        )
+    try:
+        return Pipeline(
+            settings,
+            codec,
+            scorer,
+            spec=bundle.spec,
+            perf_counter=time.perf_counter if metrics is not None else None,
+            on_inference=metrics.observe_inference if metrics is not None else None,
+        )
+    except ValueError as exc:
+        raise StartupError(f"model {bundle.onnx_path.name}: {exc}") from None

@@ -1,0 +1,132 @@
+"""`can-gateway replay`: log readers, decisions JSONL, tx log, summary."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import numpy as np
+import pytest
+from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+
+from can_gateway.adapters.codec import Codec
+from can_gateway.adapters.logfile import CandumpWriter, LogFormatError, read_frames
+from can_gateway.cli import main
+from can_gateway.core import e2e
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    return make_tiny_model(tmp_path_factory.mktemp("model"))
+
+
+@pytest.fixture(scope="module")
+def bus_log(tmp_path_factory):
+    sig, labels = cycle_signals(cycles=2, seed=5)
+    frames = frames_from_signals(Codec(), sig, t0=1700000000.0)
+    path = tmp_path_factory.mktemp("log") / "bus.log"
+    with CandumpWriter(path) as w:
+        for f in frames:
+            w.write(f.t, f.can_id, f.data)
+        # odd lines a real candump may hold: a standard frame, a remote frame, an error frame
+        w._f.write("(1700000020.990100) can0 123#0102\n")
+        w._f.write("(1700000020.990200) can0 18FF1021#R\n")
+        w._f.write("(1700000020.990300) can0 20000040#0000000000000000\n")
+    return path, len(sig), labels
+
+
+def test_fast_candump_reader_agrees_with_python_can(bus_log):
+    path, _, _ = bus_log
+    ours = list(read_frames(path))
+    theirs = list(can.LogReader(str(path)))
+    assert len(ours) == len(theirs)
+    for f, m in zip(ours, theirs, strict=True):
+        assert f.t == pytest.approx(m.timestamp, abs=1e-6)
+        assert f.is_remote == m.is_remote_frame
+        if not f.is_error:  # python-can only flags error frames with the bus-error class
+            assert f.can_id == m.arbitration_id
+            assert f.is_extended == m.is_extended_id
+            assert f.data == bytes(m.data or b"")
+    assert sum(f.is_error for f in ours) == 1
+
+
+def test_other_python_can_formats_are_read(tmp_path, bus_log):
+    path, _, _ = bus_log
+    asc = tmp_path / "bus.asc"
+    with can.Logger(str(asc)) as writer:
+        for m in can.LogReader(str(path)):
+            if not m.is_error_frame:
+                writer.on_message_received(m)
+    frames = list(read_frames(asc))
+    original = [m for m in can.LogReader(str(path)) if not m.is_error_frame]
+    assert len(frames) == len(original)
+    assert [f.data for f in frames] == [bytes(m.data) for m in original]
+    assert [f.can_id for f in frames] == [m.arbitration_id for m in original]
+
+
+def test_a_damaged_log_is_one_line_not_a_traceback(tmp_path, capsys, model_path):
+    bad = tmp_path / "bad.log"
+    bad.write_text("(1.0) can0 18FF1021#0011\nthis is not candump\n")
+    with pytest.raises(LogFormatError, match="bad.log:2"):
+        list(read_frames(bad))
+    assert main(["replay", str(bad), "--model", str(model_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.log:2" in err[0]
+
+
+def test_replay_writes_decisions_tx_log_and_summary(tmp_path, capsys, bus_log, model_path):
+    path, n_samples, labels = bus_log
+    out, tx = tmp_path / "decisions.jsonl", tmp_path / "tx.log"
+    assert (
+        main(
+            [
+                "replay",
+                str(path),
+                "--out",
+                str(out),
+                "--tx-log",
+                str(tx),
+                "--model",
+                str(model_path),
+            ]
+        )
+        == 0
+    )
+    summary = capsys.readouterr().out
+    decisions = [json.loads(line) for line in out.read_text().splitlines()]
+    # one decision per 20 ms sample, plus the few ticks after the last machine frame
+    assert n_samples <= len(decisions) <= n_samples + 3
+    ts = np.array([d["t"] for d in decisions])
+    np.testing.assert_allclose(np.diff(ts), 0.02, atol=1e-6)
+    assert ts[0] == pytest.approx(1700000000.0, abs=1e-6)
+    assert {d["phase"] for d in decisions} >= {"travel", "loading", "unloading"}
+    sent = list(read_frames(tx))
+    assert len(sent) == len(decisions)
+    for f, d in zip(sent, decisions, strict=True):
+        assert f.t == pytest.approx(d["t"] + 0.02, abs=1e-6)  # stamped with the log clock
+        assert e2e.checksum_ok(e2e.pgn_of(f.can_id), f.data)
+    assert "rejected not_extended: 1" in summary
+    assert "rejected remote_frame: 1" in summary
+    assert "rejected error_frame: 1" in summary
+    assert "time per phase:" in summary and "real time" in summary
+
+
+def test_replay_scores_against_truth(tmp_path, capsys, bus_log, model_path):
+    path, _, labels = bus_log
+    truth = tmp_path / "truth.csv"
+    with truth.open("w") as f:
+        f.write("t,phase\n")
+        for k, label in enumerate(labels):
+            f.write(f"{1700000000.0 + k * 0.02:.6f},{label}\n")
+    assert main(["replay", str(path), "--truth", str(truth), "--model", str(model_path)]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("against truth")][0]
+    accuracy = float(line.split("accuracy")[1].split("%")[0])
+    assert 80.0 < accuracy <= 100.0
+
+
+def test_replay_refuses_a_model_without_its_sidecar(tmp_path, capsys, bus_log, model_path):
+    path, _, _ = bus_log
+    lonely = tmp_path / "lonely.onnx"
+    lonely.write_bytes(model_path.read_bytes())
+    assert main(["replay", str(path), "--model", str(lonely)]) == 2
+    assert "sidecar" in capsys.readouterr().err
