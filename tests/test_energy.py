@@ -272,3 +272,42 @@ def test_recovered_power_is_the_smaller_flow_where_enabled() -> None:
     p = energy.recovered_power_w(braking, lift, allowed)
     # lift shaft power = lift / 0.8; braking x 0.6272.
     assert p.tolist() == pytest.approx([0.0, 0.0, 6_272.0, 10_000.0, 0.0])
+
+
+def _cost_fixture() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.arange(0.0, 10.0, 0.02)
+    power = np.where((t >= 1.0) & (t < 3.0), 10_000.0, 0.0)  # 20 kJ event
+    power = power + np.where((t >= 6.0) & (t < 7.0), 5_000.0, 0.0)  # 5 kJ event
+    reference = ((t >= 1.0) & (t < 3.0)) | ((t >= 6.0) & (t < 7.0))
+    return t, power, reference
+
+
+def test_detection_cost_perfect_detector_costs_nothing() -> None:
+    t, power, ref = _cost_fixture()
+    cost = energy.detection_cost(t, power, power, ref, ref)
+    assert cost.reference_j == pytest.approx(25_000, rel=1e-3)
+    assert cost.achieved_j == pytest.approx(cost.reference_j)
+    assert cost.missed_j == pytest.approx(0.0)
+    assert cost.events == 2 and cost.events_undetected == 0 and cost.false_events == 0
+    assert cost.mean_delay_s == pytest.approx(0.0)
+
+
+def test_detection_cost_late_missed_dropout_and_false_events() -> None:
+    t, power, ref = _cost_fixture()
+    det = (t >= 1.5) & (t < 3.0)  # first event 0.5 s late, second never
+    det = det & ~((t >= 2.0) & (t < 2.2))  # a 0.2 s dropout
+    det = det | ((t >= 8.0) & (t < 8.5))  # a false event while braking 3 kW
+    braking = power + np.where((t >= 8.0) & (t < 9.0), 3_000.0, 0.0)
+    cost = energy.detection_cost(t, power, braking, ref, det)
+    assert cost.missed_late_j == pytest.approx(5_000, rel=0.01)
+    assert cost.missed_dropout_j == pytest.approx(2_000, rel=0.01)
+    assert cost.missed_undetected_j == pytest.approx(5_000, rel=0.01)
+    assert cost.missed_j == pytest.approx(cost.reference_j - cost.achieved_j + cost.extra_j)
+    assert cost.events_undetected == 1
+    assert cost.mean_delay_s == pytest.approx(0.5, abs=0.021)
+    assert cost.false_events == 1
+    assert cost.false_event_s == pytest.approx(0.5, abs=0.021)
+    assert cost.false_braking_wheel_j == pytest.approx(1_500, rel=0.05)
+    # Worse detection never costs less.
+    worse = energy.detection_cost(t, power, braking, ref, det & (t >= 2.5))
+    assert worse.missed_j > cost.missed_j

@@ -482,3 +482,97 @@ class RegenAccount:
             self._last_speed = speed_mps
         self._last_phase = phase
         return finished
+
+
+# ---------------------------------------------------------------- detection errors
+
+
+@dataclass(frozen=True)
+class DetectionCost:
+    """What a detector's regeneration decisions cost against a reference's, in joules.
+
+    A reference event is a run of consecutive samples where the reference
+    enables regeneration. Energy is the lift-bounded recoverable energy.
+    """
+
+    reference_j: float  # recovered with the reference decisions
+    achieved_j: float  # recovered with the detector's decisions (anywhere)
+    missed_j: float  # reference energy the detector did not recover
+    missed_late_j: float  # ... before the detector's first regen sample of a detected event
+    missed_undetected_j: float  # ... in events the detector never enabled
+    missed_dropout_j: float  # ... after a late or timely start (detector off mid-event)
+    extra_j: float  # recovered by the detector outside reference events
+    events: int  # reference events with recoverable energy
+    events_undetected: int
+    mean_delay_s: float  # first detector regen sample - event start, over detected events
+    false_events: int  # detector regen runs that overlap no reference event
+    false_event_s: float
+    false_braking_wheel_j: float  # braking energy at the wheels during false events
+
+
+def _runs(mask: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """[start, end) of each run of True."""
+    padded = np.concatenate([[False], mask, [False]])
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return list(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def detection_cost(
+    t_s: npt.ArrayLike,
+    recoverable_power_w: npt.ArrayLike,
+    braking_wheel_power_w: npt.ArrayLike,
+    reference_regen: npt.ArrayLike,
+    detector_regen: npt.ArrayLike,
+) -> DetectionCost:
+    """Compare two RegenEnable streams on the same samples (see DetectionCost)."""
+    t = _as_array("t_s", t_s)
+    n = len(t)
+    power = np.maximum(_as_array("recoverable_power_w", recoverable_power_w, n), 0.0)
+    braking = np.maximum(_as_array("braking_wheel_power_w", braking_wheel_power_w, n), 0.0)
+    ref = np.asarray(reference_regen, dtype=bool)
+    det = np.asarray(detector_regen, dtype=bool)
+    if ref.shape != (n,) or det.shape != (n,):
+        raise ValueError("regen streams must have one value per sample")
+    if n >= 2 and np.any(np.diff(t) <= 0):
+        raise ValueError("t_s must increase strictly")
+    dt = np.gradient(t) if n >= 2 else np.zeros(n)
+    energy = power * dt
+    late = undetected = dropout = 0.0
+    events = undetected_events = 0
+    delays: list[float] = []
+    for start, end in _runs(ref):
+        event_energy = float(energy[start:end].sum())
+        if event_energy <= 0.0:
+            continue
+        events += 1
+        hits = np.flatnonzero(det[start:end])
+        if len(hits) == 0:
+            undetected_events += 1
+            undetected += event_energy
+            continue
+        first = start + int(hits[0])
+        delays.append(float(t[first] - t[start]))
+        late += float(energy[start:first].sum())
+        dropout += float((energy[first:end] * ~det[first:end]).sum())
+    false_events = 0
+    false_s = false_braking = 0.0
+    for start, end in _runs(det):
+        if not ref[start:end].any():
+            false_events += 1
+            false_s += float(dt[start:end].sum())
+            false_braking += float((braking[start:end] * dt[start:end]).sum())
+    return DetectionCost(
+        reference_j=float((energy * ref).sum()),
+        achieved_j=float((energy * det).sum()),
+        missed_j=late + undetected + dropout,
+        missed_late_j=late,
+        missed_undetected_j=undetected,
+        missed_dropout_j=dropout,
+        extra_j=float((energy * (det & ~ref)).sum()),
+        events=events,
+        events_undetected=undetected_events,
+        mean_delay_s=float(np.mean(delays)) if delays else 0.0,
+        false_events=false_events,
+        false_event_s=false_s,
+        false_braking_wheel_j=false_braking,
+    )
