@@ -1,0 +1,195 @@
+"""`can-gateway train`: one model, or the paper's whole matrix (`--matrix`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from can_gateway.train.dataset import DataConfig
+
+HELP = "train a CRDNN / DNN phase model on simulated Y cycles (needs the train extra)"
+ARCHS = ("crdnn_2lstm", "crdnn_1lstm", "crdnn_2bilstm", "dnn")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--arch", choices=ARCHS, default="crdnn_2lstm")
+    parser.add_argument("--window", type=int, choices=(9, 15, 25), default=25)
+    parser.add_argument(
+        "--cycles",
+        type=int,
+        default=120,
+        help="cycles in the training pool (80/20 train/validation)",
+    )
+    parser.add_argument(
+        "--test-cycles", type=int, default=None, help="held-out-seed test cycles (default cycles/4)"
+    )
+    parser.add_argument(
+        "--heldout-cycles", type=int, default=None, help="held-out-driver cycles (default cycles/6)"
+    )
+    parser.add_argument(
+        "--heldout-driver", default="novice", help="driver profile kept out of training"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=1, help="data seed (test seeds are derived from it)"
+    )
+    parser.add_argument("--train-seed", type=int, default=0, help="seed of weights and batch order")
+    parser.add_argument(
+        "--label-noise", type=float, default=0.0, help="share of mislabelled pool samples"
+    )
+    parser.add_argument(
+        "--lookahead",
+        type=int,
+        default=0,
+        help="label the sample this many before the window's end",
+    )
+    parser.add_argument("--epochs", type=int, default=40, help="maximum epochs")
+    parser.add_argument(
+        "--lr", type=float, default=1e-3, help="initial learning rate (x0.9 per epoch)"
+    )
+    parser.add_argument(
+        "--time-budget", type=float, default=None, help="stop a run after about this many seconds"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=2, help="torch threads for a single run (at most 2)"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("models"), help="directory for the checkpoint and export"
+    )
+    parser.add_argument("--name", default=None, help="model name (default ARCH_wWINDOW)")
+    parser.add_argument("--no-export", action="store_true", help="write the checkpoint only")
+    parser.add_argument("--cache-dir", type=Path, default=None, help="simulated data cache")
+    parser.add_argument(
+        "--matrix",
+        action="store_true",
+        help="3 architectures x 3 windows + DNN, report in --reports",
+    )
+    parser.add_argument(
+        "--reports", type=Path, default=Path("reports"), help="where --matrix writes"
+    )
+    parser.add_argument(
+        "--runs-dir", type=Path, default=None, help="where --matrix keeps checkpoints"
+    )
+    parser.add_argument("--workers", type=int, default=2, help="parallel runs for --matrix")
+    parser.add_argument(
+        "--budget-scale", type=float, default=1.0, help="scale the matrix's per-run CPU budgets"
+    )
+    parser.add_argument("--smoke", action="store_true", help="tiny data and 2 epochs (CI)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    from can_gateway.cli import CliError
+    from can_gateway.train.dataset import DataConfig, default_cache_dir
+
+    if args.cycles < 2:
+        raise CliError("--cycles must be at least 2 (one for training, one for validation)")
+    if not 0 <= args.lookahead < args.window:
+        raise CliError(f"--lookahead must be in 0..{args.window - 1}")
+    if not 0.0 <= args.label_noise < 0.5:
+        raise CliError("--label-noise must be in [0, 0.5)")
+    data = DataConfig(
+        pool_cycles=args.cycles,
+        test_cycles=args.test_cycles or max(2, args.cycles // 4),
+        heldout_cycles=args.heldout_cycles or max(2, args.cycles // 6),
+        seed=args.seed,
+        heldout_driver=args.heldout_driver,
+        label_noise=args.label_noise,
+    )
+    epochs = args.epochs
+    if args.smoke:
+        from can_gateway.train.matrix import smoke_data
+
+        data, epochs = smoke_data(args.seed), 2
+    _check_driver(data.heldout_driver)
+    cache_dir = args.cache_dir or default_cache_dir()
+    if args.matrix:
+        return _run_matrix(args, data, cache_dir, epochs)
+    return _run_single(args, data, cache_dir, epochs)
+
+
+def _check_driver(name: str) -> None:
+    from can_gateway.cli import CliError
+
+    try:
+        from can_gateway.sim import DRIVER_PROFILES
+    except ImportError:
+        return
+    if name not in DRIVER_PROFILES:
+        raise CliError(f"unknown driver profile {name!r}; choose from {', '.join(DRIVER_PROFILES)}")
+
+
+def _run_matrix(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epochs: int) -> int:
+    from can_gateway.train.matrix import matrix_jobs, run_matrix
+
+    runs_dir = args.runs_dir or (
+        cache_dir.parent / "matrix-runs" / ("smoke" if args.smoke else data.key())
+    )
+    jobs = matrix_jobs(
+        data,
+        cache_dir,
+        runs_dir,
+        max_epochs=epochs,
+        budget_scale=0.05 if args.smoke else args.budget_scale,
+        lr=args.lr,
+        lookahead=args.lookahead,
+        seed=args.train_seed,
+    )
+    results = run_matrix(
+        jobs, args.reports, workers=max(1, min(args.workers, 2)), progress=not args.quiet
+    )
+    for r in results:
+        c = r["metrics"]["combined"]
+        print(
+            f"{r['name']:<20} params {r['parameters']:>6}  acc {100 * c['accuracy']:6.2f} %  "
+            f"F1 macro {c['f1_macro']:.4f}  L<->U {c['loading_unloading_confusions']}  {r['seconds']:.0f} s"
+        )
+    print(f"report: {args.reports / 'matrix.md'}; checkpoints: {runs_dir}")
+    return 0
+
+
+def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epochs: int) -> int:
+    from can_gateway.train.dataset import build_split, load_recordings
+    from can_gateway.train.export import export_bundle, save_checkpoint
+    from can_gateway.train.fit import TrainConfig, train_model
+    from can_gateway.train.matrix import evaluate_tests
+    from can_gateway.train.models import ModelConfig
+
+    recs = load_recordings(data, cache_dir)
+    split = build_split(recs, data, args.window, args.lookahead)
+    mcfg = ModelConfig(arch=args.arch, window=args.window)
+    tcfg = TrainConfig(
+        lr=args.lr,
+        max_epochs=epochs,
+        time_budget_s=args.time_budget,
+        seed=args.train_seed,
+        threads=args.threads,
+    )
+    res = train_model(mcfg, split.train, split.val, tcfg, progress=not args.quiet)
+    metrics, _ = evaluate_tests(res.model, split)
+    training = {
+        "data": split.description,
+        "train_config": tcfg.to_dict(),
+        "epochs_run": len(res.history),
+        "best_epoch": res.best_epoch,
+        "stop_reason": res.stop_reason,
+        "seconds": round(res.seconds, 1),
+        "history": res.history,
+    }
+    name = args.name or f"{args.arch}_w{args.window}"
+    ckpt = save_checkpoint(
+        args.out / f"{name}.ckpt", res.model, mcfg, split.spec, training, metrics
+    )
+    out = {"checkpoint": str(ckpt), "parameters": res.parameters, "seconds": round(res.seconds, 1)}
+    if not args.no_export:
+        out.update({k: str(v) for k, v in export_bundle(ckpt, args.out / name).items()})
+    out["metrics"] = {
+        k: {m: v[m] for m in ("accuracy", "f1_macro", "loading_unloading_confusions")}
+        for k, v in metrics.items()
+    }
+    json.dump(out, sys.stdout, indent=1)
+    print()
+    return 0

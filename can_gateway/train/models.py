@@ -1,0 +1,139 @@
+"""The paper's CRDNN variants and the baseline DNN, with their parameter counts.
+
+CRDNN (Xiang & Geimer): Conv1D(10 filters, kernel 5, 'valid') -> 2 dense(32)
+applied per time step -> 1 LSTM / 2 LSTMs / 2 BiLSTMs -> 2 dense(32) ->
+3 logits. The models return logits (the loss wants them); `WithSoftmax` wraps a
+model for export so the ONNX and TorchScript files output class probabilities.
+
+Parameter budget: the paper states 16,295 parameters for the 2-LSTM CRDNN. A
+literal reading with 32 LSTM units gives 20,775 in PyTorch (PyTorch's LSTM
+keeps two bias vectors per gate; Keras keeps one, 20,519). The shipped variant
+narrows the recurrent layers to 26 units (`COMPACT_LSTM_UNITS`) and keeps every
+other layer as the paper says: 15,543 parameters, under the paper's figure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from can_gateway.core.signals import CLASS_NAMES, INPUT_SIGNALS
+
+ARCHITECTURES = ("crdnn_1lstm", "crdnn_2lstm", "crdnn_2bilstm", "dnn")
+PAPER_LSTM_UNITS = 32
+COMPACT_LSTM_UNITS = 26
+PAPER_PARAMS_2LSTM = 16_295
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    arch: str = "crdnn_2lstm"
+    window: int = 25
+    lstm_units: int = COMPACT_LSTM_UNITS
+    dense_units: int = 32
+    conv_filters: int = 10
+    conv_kernel: int = 5
+    dnn_units: int = 128
+    dropout: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHITECTURES:
+            raise ValueError(
+                f"unknown architecture {self.arch!r}; choose from {', '.join(ARCHITECTURES)}"
+            )
+        if self.arch != "dnn" and self.window < self.conv_kernel:
+            raise ValueError(
+                f"window {self.window} is shorter than the conv kernel {self.conv_kernel}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        return cls(**d)
+
+
+class CRDNN(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        n_in, n_out = len(INPUT_SIGNALS), len(CLASS_NAMES)
+        self.conv = nn.Conv1d(n_in, cfg.conv_filters, cfg.conv_kernel)
+        self.pre = nn.Sequential(
+            nn.Linear(cfg.conv_filters, cfg.dense_units),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dense_units, cfg.dense_units),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+        )
+        self.bidirectional = cfg.arch == "crdnn_2bilstm"
+        layers = 1 if cfg.arch == "crdnn_1lstm" else 2
+        self.lstm = nn.LSTM(
+            cfg.dense_units,
+            cfg.lstm_units,
+            num_layers=layers,
+            batch_first=True,
+            bidirectional=self.bidirectional,
+            dropout=cfg.dropout if layers > 1 else 0.0,
+        )
+        rec_out = cfg.lstm_units * (2 if self.bidirectional else 1)
+        self.post = nn.Sequential(
+            nn.Linear(rec_out, cfg.dense_units),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dense_units, cfg.dense_units),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dense_units, n_out),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: [batch, window, signal]
+        z = torch.relu(self.conv(x.transpose(1, 2))).transpose(1, 2)  # [B, T, filters]
+        z = self.pre(z)
+        _, (h_n, _) = self.lstm(z)
+        # Final state of the last layer (both directions for the BiLSTM), as Keras' return_sequences=False.
+        last = torch.cat((h_n[-2], h_n[-1]), dim=1) if self.bidirectional else h_n[-1]
+        return self.post(last)
+
+
+class DNN(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        n_in = cfg.window * len(INPUT_SIGNALS)
+        self.net = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(n_in, cfg.dnn_units),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dnn_units, cfg.dnn_units),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dnn_units, len(CLASS_NAMES)),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class WithSoftmax(nn.Module):
+    """Export wrapper: logits -> class probabilities."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(self.model(x), dim=-1)
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
+    return DNN(cfg) if cfg.arch == "dnn" else CRDNN(cfg)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
