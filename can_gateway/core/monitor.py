@@ -232,7 +232,9 @@ class _Receiver:
     """Mutable per-message state; only InputMonitor touches it."""
 
     spec: MessageSpec
+    timeout_s: float  # with a nanosecond of slack against float rounding
     window: deque[bool]  # True: good check, False: bad check
+    window_ok: int = 0  # good checks in the window
     state: E2EState = E2EState.NO_DATA
     last_counter: int | None = None
     last_check: CheckStatus | None = None
@@ -242,6 +244,7 @@ class _Receiver:
     values: dict[str, float] = field(default_factory=dict)
     good_checks: int = 0
     bad_checks: int = 0
+    good_verdict: FrameVerdict | None = None  # last verdict of an accepted frame, reused
 
 
 class InputMonitor:
@@ -254,7 +257,16 @@ class InputMonitor:
             raise ValueError("InputMonitor needs at least one message spec")
         self.config = config
         self._receivers: dict[str, _Receiver] = {
-            name: _Receiver(spec, deque(maxlen=config.window_size))
+            name: _Receiver(
+                spec,
+                (
+                    config.timeout_s
+                    if config.timeout_s is not None
+                    else config.timeout_cycles * spec.cycle_s
+                )
+                + 1e-9,
+                deque(maxlen=config.window_size),
+            )
             for name, spec in messages.items()
         }
         self._last_frame_t: float | None = None
@@ -268,9 +280,11 @@ class InputMonitor:
         self._counters[key] = self._counters.get(key, 0) + n
 
     def _verdict(self, verdict: FrameVerdict) -> FrameVerdict:
-        self._count(f"verdict.{verdict.reason}")
+        key = _VERDICT_KEYS.get(verdict.reason) or f"verdict.{verdict.reason}"
+        counters = self._counters
+        counters[key] = counters.get(key, 0) + 1
         if verdict.accepted:
-            self._count("accepted")
+            counters["accepted"] = counters.get("accepted", 0) + 1
         return verdict
 
     def counters(self) -> dict[str, int]:
@@ -305,7 +319,7 @@ class InputMonitor:
         rx.bad_since_sample = True
 
     def _record_check(self, name: str, rx: _Receiver, check: CheckStatus) -> None:
-        good = check in GOOD_CHECKS
+        good = check is CheckStatus.OK or check is CheckStatus.OK_SOME_LOST
         rx.last_check = check
         if good:
             rx.good_checks += 1
@@ -316,9 +330,13 @@ class InputMonitor:
             if check is CheckStatus.ERROR:
                 return
             self._set_state(name, rx, _WindowEvent.DATA)
-        rx.window.append(good)
-        ok = sum(rx.window)
-        errors = len(rx.window) - ok
+        window = rx.window
+        if len(window) == window.maxlen and window[0]:
+            rx.window_ok -= 1  # the oldest result drops out
+        window.append(good)
+        rx.window_ok += good
+        ok = rx.window_ok
+        errors = len(window) - ok
         if errors > self.config.max_error_cycles:
             event = _WindowEvent.TOO_MANY_ERRORS
         elif ok >= self.config.min_ok_cycles:
@@ -327,25 +345,23 @@ class InputMonitor:
             event = _WindowEvent.UNDECIDED
         self._set_state(name, rx, event)
 
-    def _timeout_s(self, rx: _Receiver) -> float:
-        if self.config.timeout_s is not None:
-            return self.config.timeout_s
-        return self.config.timeout_cycles * rx.spec.cycle_s
-
     def _is_stale(self, rx: _Receiver, t: float) -> bool:
-        return rx.last_valid_t is None or t - rx.last_valid_t > self._timeout_s(rx) + 1e-9
+        return rx.last_valid_t is None or t - rx.last_valid_t > rx.timeout_s
 
     def _expire(self, t: float) -> None:
-        """Messages whose last valid frame is older than the timeout lose their recovery."""
         for name, rx in self._receivers.items():
-            if rx.last_valid_t is not None and self._is_stale(rx, t):
-                if rx.last_good:
-                    self._count(f"event.{name}.timeout")
-                self._make_unusable(rx)
-                # The sender's counter moved on while we heard nothing: resynchronise.
-                rx.last_counter = None
-                rx.values.clear()
-                rx.last_valid_t = None
+            self._expire_one(name, rx, t)
+
+    def _expire_one(self, name: str, rx: _Receiver, t: float) -> None:
+        """A message whose last valid frame is older than the timeout starts over."""
+        if rx.last_valid_t is not None and t - rx.last_valid_t > rx.timeout_s:
+            if rx.last_good:
+                self._count(f"event.{name}.timeout")
+            self._make_unusable(rx)
+            # The sender's counter moved on while we heard nothing: resynchronise.
+            rx.last_counter = None
+            rx.values.clear()
+            rx.last_valid_t = None
 
     def reset(self) -> None:
         """Back to INIT for every message that has had data (after a clock jump, say)."""
@@ -353,6 +369,7 @@ class InputMonitor:
         for name, rx in self._receivers.items():
             self._make_unusable(rx)
             rx.window.clear()
+            rx.window_ok = 0
             rx.last_counter = None
             rx.values.clear()
             rx.last_valid_t = None
@@ -366,7 +383,7 @@ class InputMonitor:
     ) -> FrameVerdict:
         """Book one received frame: `result` is the codec's Decoded or Rejected."""
         self._count("frames")
-        if not isinstance(t, int | float) or not math.isfinite(t):
+        if not isinstance(t, (int, float)) or not math.isfinite(t):
             return self._verdict(FrameVerdict("bad_timestamp", False, message, detail=repr(t)))
         last = self._last_frame_t
         if last is not None and t < last - self.config.backwards_tolerance_s:
@@ -378,7 +395,6 @@ class InputMonitor:
             self._count("event.time_jump_forward")
             self.reset()
         self._last_frame_t = t if last is None else max(t, last)
-        self._expire(t)
 
         name = message if message is not None else getattr(result, "message", None)
         reason = getattr(result, "reason", None)
@@ -392,6 +408,7 @@ class InputMonitor:
         rx = self._receivers.get(message) if message is not None else None
         if message is None or rx is None:
             return self._verdict(FrameVerdict(reason, False, message))
+        self._expire_one(message, rx, t)
         if reason in E2E_ERROR_REASONS:
             self._record_check(message, rx, CheckStatus.ERROR)
             self._make_unusable(rx)
@@ -407,8 +424,10 @@ class InputMonitor:
         rx = self._receivers.get(message) if isinstance(message, str) else None
         if rx is None:
             return self._verdict(FrameVerdict("unmonitored_message", False, str(message)))
-        counter = int(counter) if isinstance(counter, Integral) else -1
-        if not 0 <= counter < COUNTER_MODULO or not isinstance(values, Mapping):
+        self._expire_one(message, rx, t)
+        if type(counter) is not int:
+            counter = int(counter) if isinstance(counter, Integral) else -1
+        if not 0 <= counter < COUNTER_MODULO or not isinstance(values, dict | Mapping):
             self._record_check(message, rx, CheckStatus.ERROR)
             self._make_unusable(rx)
             return self._verdict(
@@ -418,65 +437,70 @@ class InputMonitor:
         check = self._check_counter(rx, counter)
         rx.last_counter = counter
         self._record_check(message, rx, check)
-        if check not in GOOD_CHECKS:
+        if check is not CheckStatus.OK and check is not CheckStatus.OK_SOME_LOST:
             self._make_unusable(rx)
             return self._verdict(FrameVerdict(check.value, False, message, check, rx.state))
 
-        problem, detail = self._implausible(rx, t, values)
-        if problem is not None:
+        accepted, problem, detail = self._plausible_values(rx, t, values)
+        if accepted is None:
             self._make_unusable(rx)
             return self._verdict(FrameVerdict(problem, False, message, check, rx.state, detail))
 
-        rx.values = {name: float(values[name]) for name in rx.spec.signals}
+        rx.values = accepted
         rx.last_valid_t = t
         rx.last_good = True
-        return self._verdict(FrameVerdict(check.value, True, message, check, rx.state))
+        verdict = rx.good_verdict
+        if verdict is None or verdict.check is not check or verdict.state is not rx.state:
+            # Verdicts are immutable: reuse one while the check result and state stay the same.
+            verdict = rx.good_verdict = FrameVerdict(check.value, True, message, check, rx.state)
+        return self._verdict(verdict)
 
     def _check_counter(self, rx: _Receiver, counter: int) -> CheckStatus:
         if rx.last_counter is None:
             return CheckStatus.OK  # first frame, or first after a timeout: nothing to compare
         delta = counter_delta(rx.last_counter, counter)
-        if delta == 0:
-            return CheckStatus.REPEATED
         if delta == 1:
             return CheckStatus.OK
+        if delta == 0:
+            return CheckStatus.REPEATED
         if delta <= self.config.max_delta_counter:
             return CheckStatus.OK_SOME_LOST
         return CheckStatus.WRONG_SEQUENCE
 
-    def _implausible(
+    def _plausible_values(
         self, rx: _Receiver, t: float, values: Mapping[str, Any]
-    ) -> tuple[str | None, str]:
+    ) -> tuple[dict[str, float] | None, str, str]:
+        """(the message's values, "", "") or (None, reason, detail)."""
         # Rate limits compare with the previous accepted value; frames closer than one
         # cycle (bus jitter) still stand for one cycle of machine time.
-        dt = max(t - rx.last_valid_t, rx.spec.cycle_s) if rx.last_valid_t is not None else None
+        previous = rx.values
+        dt = max(t - rx.last_valid_t, rx.spec.cycle_s) if rx.last_valid_t is not None else 0.0
+        accepted: dict[str, float] = {}
         for name, limits in rx.spec.signals.items():
             raw = values.get(name)
-            if not isinstance(raw, int | float):
-                return "missing_signal", name
+            if type(raw) is not float and not isinstance(raw, int | float):
+                return None, "missing_signal", name
             value = float(raw)
             if not math.isfinite(value):
-                return "not_finite", name
+                return None, "not_finite", name
             if not limits.minimum <= value <= limits.maximum:
-                return "out_of_range", f"{name}={value}"
+                return None, "out_of_range", f"{name}={value}"
             if limits.integer and value != int(value):
-                return "out_of_range", f"{name}={value} not an integer"
-            if value in limits.not_available:
-                return "not_available", name
-            if (
-                limits.max_rate is not None
-                and dt is not None
-                and name in rx.values
-                and abs(value - rx.values[name]) > limits.max_rate * dt
-            ):
-                return "implausible_rate", f"{name} {rx.values[name]}->{value}"
-        return None, ""
+                return None, "out_of_range", f"{name}={value} not an integer"
+            if limits.not_available and value in limits.not_available:
+                return None, "not_available", name
+            if limits.max_rate is not None and dt:
+                before = previous.get(name)
+                if before is not None and abs(value - before) > limits.max_rate * dt:
+                    return None, "implausible_rate", f"{name} {before}->{value}"
+            accepted[name] = value
+        return accepted, "", ""
 
     # -- samples ------------------------------------------------------------
 
     def sample(self, t: float) -> InputSample:
         """The latest values of all messages at time t, if (and only if) they may be used."""
-        if not isinstance(t, int | float) or not math.isfinite(t):
+        if not isinstance(t, (int, float)) or not math.isfinite(t):
             return self._invalid(Fault.INPUT_INVALID, tuple(self._receivers))
         self._expire(t)
         stale = tuple(name for name, rx in self._receivers.items() if self._is_stale(rx, t))
@@ -517,6 +541,7 @@ class InputMonitor:
         return None
 
 
+_VERDICT_KEYS: Final = {c.value: f"verdict.{c.value}" for c in CheckStatus}
 _PRIORITY: Final = {
     Fault.STARTING: 0,
     Fault.INPUT_INVALID: 1,
