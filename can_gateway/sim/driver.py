@@ -493,7 +493,13 @@ class CycleDriver:
         # penetration: the heap stops the machine; crowd strokes loosen it and let it creep on
         velocity = entry * np.exp(-t / (0.45 * self._vary(ctx)))
         push_n = p.push_share * plan.params.max_traction_n * self._vary(ctx, 0.5)
-        push = push_n * np.minimum(1.0, (t + DT) / 0.3)
+        # the heap's resistance, and so the push the driver can put on, grows with the depth
+        depth = np.cumsum(velocity) * DT
+        build_up = np.clip(depth / rng.uniform(0.15, 0.45), 0.0, 1.0)
+        throttle = 1.0 + 0.06 * np.sin(
+            2 * np.pi * rng.uniform(0.6, 1.5) * t + rng.uniform(0, 2 * np.pi)
+        )
+        push = push_n * np.maximum(build_up * build_up * (3 - 2 * build_up), 0.05) * throttle
         strokes = int(rng.integers(p.crowd_strokes[0], p.crowd_strokes[1] + 1))
         window_start, window_end = 0.15 * n, 0.9 * n
         slot = (window_end - window_start) / strokes
