@@ -19,6 +19,8 @@ from typing import Any
 HELP = "regeneration potential over simulated Y cycles: system efficiency with and without regeneration"
 
 PAPER_GAIN_PCT = 9.0
+# Training uses seeds 1, 102 and 203 (can_gateway.train.dataset): this one is unseen.
+HELDOUT_SEED = 9001
 TYPICAL_REASON = (
     "gravel (rolling friction 0.05) is the typical site: the middle of the paper's three values, "
     "a firm unpaved yard, and the most common site of the default simulated data (60 % of sessions); "
@@ -39,6 +41,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=1, help="simulation seed (default 1)")
     parser.add_argument("--plot", metavar="FILE", help="write a PNG of the energy flows per cycle")
+    parser.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also: what detection errors cost in joules, per model, on held-out simulated data",
+    )
+    parser.add_argument(
+        "--models",
+        nargs="+",
+        metavar="ONNX",
+        help="models for --sensitivity (default: every models/*.onnx)",
+    )
+    parser.add_argument(
+        "--heldout-cycles",
+        type=int,
+        default=30,
+        metavar="N",
+        help="held-out cycles for --sensitivity (default 30)",
+    )
+    parser.add_argument(
+        "--heldout-seed",
+        type=int,
+        default=HELDOUT_SEED,
+        help=f"seed of the held-out data (default {HELDOUT_SEED}, not a training seed)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,7 +72,12 @@ def run(args: argparse.Namespace) -> int:
 
     if not 1 <= args.cycles <= 200:
         raise CliError(f"--cycles must be within 1..200, got {args.cycles}")
+    if not 1 <= args.heldout_cycles <= 500:
+        raise CliError(f"--heldout-cycles must be within 1..500, got {args.heldout_cycles}")
+    models = _model_paths(args.models) if args.sensitivity else []
     report, per_cycle, trace = analyse(args.cycles, args.seed)
+    if args.sensitivity:
+        report["sensitivity"] = sensitivity(models, args.heldout_cycles, args.heldout_seed)
     if args.plot:
         try:
             plot_energy_flows(args.plot, report, per_cycle, trace)
@@ -58,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print_table(report)
+        if "sensitivity" in report:
+            print_sensitivity(report["sensitivity"])
     return 0
 
 
@@ -403,3 +436,197 @@ def plot_energy_flows(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------- sensitivity
+
+
+def _model_paths(given: list[str] | None) -> list[Any]:
+    from pathlib import Path
+
+    from can_gateway.cli import CliError
+    from can_gateway.paths import models_dir
+
+    paths = [Path(p) for p in given] if given else sorted(models_dir().glob("*.onnx"))
+    if not paths:
+        raise CliError(f"no models: none in {models_dir()}, and none given with --models")
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise CliError(f"model file not found: {missing[0]}")
+    return paths
+
+
+def _command_regen(
+    decisions_t: Any, decisions_regen: Any, delay_s: float, period_s: float, t: Any
+) -> Any:
+    """RegenEnable in force at each sample time: a decision about sample_t is sent at the tick
+    sample_t + period + delay and holds until the next one."""
+    import numpy as np
+
+    sent = np.round(np.asarray(decisions_t, dtype=np.float64) + period_s + delay_s, 6)
+    idx = np.searchsorted(sent, np.asarray(t) + 1e-7, side="right") - 1
+    regen = np.asarray(decisions_regen, dtype=bool)
+    if len(regen) == 0:
+        return np.zeros(len(t), dtype=bool)
+    return (idx >= 0) & regen[np.clip(idx, 0, len(regen) - 1)]
+
+
+def _replay(pipeline: Any, frames: list[Any], batch: int) -> tuple[Any, Any, Any]:
+    import numpy as np
+
+    from can_gateway.cli.replay import replay_frames
+    from can_gateway.core.signals import Phase
+
+    ts: list[float] = []
+    regen: list[bool] = []
+    phases: list[int] = []
+
+    def keep(d: dict[str, Any]) -> None:
+        ts.append(d["t"])
+        regen.append(bool(d["regen"]))
+        phases.append(int(Phase.from_label(d["phase"])))
+
+    replay_frames(pipeline, frames, on_decision=keep, batch=batch)
+    return np.array(ts), np.array(regen, dtype=bool), np.array(phases, dtype=np.int8)
+
+
+def _oracle(pipeline: Any, sim_t: Any, truth: Any) -> None:
+    """Replace the model by the truth: same pipeline, supervisor and strategy, perfect scores."""
+    import numpy as np
+
+    eye = np.eye(3)
+
+    def tick(t: float) -> Any:
+        prepared = pipeline.prepare(t, 0)
+        probabilities = None
+        if prepared.window_row is not None:
+            i = int(np.clip(np.searchsorted(sim_t, prepared.sample_t - 0.01), 0, len(sim_t) - 1))
+            probabilities = eye[int(truth[i])]
+        return pipeline.decide(prepared, probabilities)
+
+    pipeline.tick = tick
+
+
+def _cost_dict(cost: Any) -> dict[str, Any]:
+    return {
+        "reference_kj": _kj(cost.reference_j),
+        "achieved_kj": _kj(cost.achieved_j),
+        "missed_kj": _kj(cost.missed_j),
+        "missed_late_kj": _kj(cost.missed_late_j),
+        "missed_undetected_kj": _kj(cost.missed_undetected_j),
+        "missed_dropout_kj": _kj(cost.missed_dropout_j),
+        "extra_kj": _kj(cost.extra_j),
+        "missed_pct": _ratio_pct(cost.missed_j, cost.reference_j),
+        "events": cost.events,
+        "events_undetected": cost.events_undetected,
+        "mean_delay_s": round(cost.mean_delay_s, 3),
+        "false_events": cost.false_events,
+        "false_event_s": round(cost.false_event_s, 2),
+        "false_braking_wheel_kj": _kj(cost.false_braking_wheel_j),
+    }
+
+
+def sensitivity(models: list[Any], cycles: int, seed: int) -> dict[str, Any]:
+    """Per model: the gateway replayed over held-out simulated frames, against the same gateway
+    with perfect phase scores (oracle), in joules of lift-bounded recoverable energy."""
+    import numpy as np
+
+    from can_gateway.cli import CliError
+    from can_gateway.config import Settings
+    from can_gateway.core import energy
+    from can_gateway.core.signals import Phase
+    from can_gateway.runtime import StartupError, build_pipeline
+    from can_gateway.sim import simulate
+    from can_gateway.sim.buslog import frames as sim_frames
+
+    sim = simulate(cycles, seed)
+    s = sim.state
+    recoverable = energy.recovered_power_w(s["brake_power_w"], s["boom_lift_power_w"])
+    braking = s["brake_power_w"]
+    truth = sim.phase_clean
+    frames = [(t, cid, data, True, False, False) for t, cid, data in sim_frames(sim, seed=seed)]
+    # Physical ideal, no gateway at all: regenerate in all loaded travel.
+    loaded_travel = (truth == Phase.TRAVEL) & (s["payload_kg"] > 1_000.0)
+    dt = np.gradient(sim.t)
+    settings = Settings()
+    out_models: list[dict[str, Any]] = []
+    for path in models:
+        try:
+            pipeline = build_pipeline(settings, path)
+            oracle = build_pipeline(settings, path)
+        except StartupError as exc:
+            raise CliError(str(exc)) from None
+        delay, period = pipeline.spec.delay_s, pipeline.period
+        d_t, d_regen, d_phase = _replay(pipeline, frames, batch=min(128, pipeline.max_batch))
+        _oracle(oracle, sim.t, truth)
+        o_t, o_regen, _ = _replay(oracle, frames, batch=1)
+        model_regen = _command_regen(d_t, d_regen, delay, period, sim.t)
+        oracle_regen = _command_regen(o_t, o_regen, delay, period, sim.t)
+        vs_oracle = energy.detection_cost(sim.t, recoverable, braking, oracle_regen, model_regen)
+        vs_ideal = energy.detection_cost(sim.t, recoverable, braking, loaded_travel, model_regen)
+        # Phase accuracy of the decisions on the held-out truth (about sample_t).
+        idx = np.clip(np.searchsorted(sim.t, d_t - 0.01), 0, len(sim.t) - 1)
+        accuracy = float(np.mean(d_phase == truth[idx])) if len(d_t) else 0.0
+        sidecar = _sidecar(path)
+        out_models.append(
+            {
+                "model": path.stem,
+                "architecture": sidecar.get("architecture"),
+                "parameters": sidecar.get("parameters"),
+                "window": pipeline.spec.window,
+                "delay_s": round(delay, 3),
+                "heldout_phase_accuracy": round(accuracy, 4),
+                "vs_oracle": _cost_dict(vs_oracle),
+                "vs_loaded_travel": _cost_dict(vs_ideal),
+                "false_regen_outside_loaded_travel_s": round(
+                    float((dt * (model_regen & ~loaded_travel)).sum()), 2
+                ),
+            }
+        )
+    per_cycle = max(len(sim.cycles_info), 1)
+    return {
+        "heldout_seed": seed,
+        "heldout_cycles": len(sim.cycles_info),
+        "drivers": sorted({c.driver for c in sim.cycles_info}),
+        "sites": sorted({c.site for c in sim.cycles_info}),
+        "recoverable_kj_always_on": _kj(float((recoverable * dt).sum())),
+        "loaded_travel_recoverable_kj_per_cycle": _kj(
+            float((recoverable * dt * loaded_travel).sum()) / per_cycle
+        ),
+        "reference": (
+            "vs_oracle: the same gateway (supervisor, strategy, latency) fed the true phase "
+            "instead of the model's scores, so the difference is what detection errors cost; "
+            "vs_loaded_travel: regeneration in all loaded travel, no gateway conditions at all"
+        ),
+        "models": out_models,
+    }
+
+
+def _sidecar(path: Any) -> dict[str, Any]:
+    from pathlib import Path
+
+    side = Path(str(path) + ".json")
+    try:
+        data = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def print_sensitivity(sens: dict[str, Any]) -> None:
+    print(
+        f"\nsensitivity on {sens['heldout_cycles']} held-out cycles (seed {sens['heldout_seed']}): "
+        "energy the lift could have taken, in kJ over the run"
+    )
+    print(
+        f"{'model':<22} {'params':>7} {'acc':>6} {'oracle':>7} {'got':>7} {'missed':>7} "
+        f"{'late':>6} {'undet':>6} {'drop':>6} {'delay s':>7} {'false':>5} {'false kJ':>8}"
+    )
+    for m in sens["models"]:
+        c = m["vs_oracle"]
+        print(
+            f"{m['model']:<22} {m['parameters'] or 0:>7} {m['heldout_phase_accuracy']:>6.3f} "
+            f"{c['reference_kj']:>7.1f} {c['achieved_kj']:>7.1f} {c['missed_kj']:>7.1f} "
+            f"{c['missed_late_kj']:>6.1f} {c['missed_undetected_kj']:>6.1f} {c['missed_dropout_kj']:>6.1f} "
+            f"{c['mean_delay_s']:>7.3f} {c['false_events']:>5} {c['false_braking_wheel_kj']:>8.1f}"
+        )

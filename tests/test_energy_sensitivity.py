@@ -1,0 +1,55 @@
+"""Sensitivity of regeneration to detection errors: the gateway replayed against an oracle."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnx")
+pytest.importorskip("can_gateway.model")
+
+from gateway_fixtures import make_tiny_model  # noqa: E402
+
+from can_gateway.cli.regen_potential import _command_regen, sensitivity  # noqa: E402
+
+
+def test_commands_take_effect_at_the_tick_after_the_sample() -> None:
+    t = np.round(np.arange(0.0, 1.0, 0.02), 6)
+    decided_t = np.array([0.10, 0.12, 0.14])
+    regen = np.array([True, True, False])
+    # No look-ahead: a decision about sample 0.10 is sent at 0.12 and holds until 0.16.
+    active = _command_regen(decided_t, regen, 0.0, 0.02, t)
+    assert t[active].tolist() == pytest.approx([0.12, 0.14])
+    # A 0.1 s look-ahead delays the same commands by 0.1 s.
+    delayed = _command_regen(decided_t, regen, 0.1, 0.02, t)
+    assert t[delayed].tolist() == pytest.approx([0.22, 0.24])
+    assert not _command_regen(np.array([]), np.array([], bool), 0.0, 0.02, t).any()
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    model = make_tiny_model(Path(tmp_path_factory.mktemp("tiny")), window=9)
+    return sensitivity([model], cycles=4, seed=9001)
+
+
+def test_oracle_recovers_and_costs_add_up(tiny_report: dict) -> None:
+    assert tiny_report["heldout_cycles"] == 4
+    (m,) = tiny_report["models"]
+    c = m["vs_oracle"]
+    # The oracle gateway regenerates somewhere in four loaded truck runs.
+    assert c["reference_kj"] > 0 and c["events"] > 0
+    # Missed = late + undetected + dropout; achieved = reference - missed + extra.
+    assert c["missed_kj"] == pytest.approx(
+        c["missed_late_kj"] + c["missed_undetected_kj"] + c["missed_dropout_kj"], abs=0.03
+    )
+    assert c["achieved_kj"] == pytest.approx(
+        c["reference_kj"] - c["missed_kj"] + c["extra_kj"], abs=0.03
+    )
+    assert 0 <= c["missed_pct"] <= 100
+    # Nobody recovers more than regeneration switched on all the time would.
+    bound = tiny_report["recoverable_kj_always_on"]
+    assert c["reference_kj"] <= bound + 0.01 and c["achieved_kj"] <= bound + 0.01
+    # A linear bucket-pressure rule is a poor detector: it misses energy.
+    assert c["missed_kj"] > 0
