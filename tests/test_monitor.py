@@ -286,6 +286,22 @@ def test_backwards_frame_is_rejected_without_touching_state():
     assert feeder.monitor.counters()["verdict.time_backwards"] == 1
 
 
+def test_far_backward_jump_is_a_clock_reset():
+    feeder = started()
+    feeder.t -= 3600.0
+    verdict = feeder.frame(HYD)
+    assert verdict.accepted  # taken as the first frame on the new clock
+    assert feeder.monitor.counters()["event.time_jump_backward"] == 1
+    assert feeder.monitor.status(DRV).state is E2EState.INIT
+    assert [feeder.cycle().valid for _ in range(6)] == [False] * 4 + [True] * 2
+
+
+def test_sample_before_the_latest_frame_is_not_valid():
+    feeder = started()
+    sample = feeder.monitor.sample(feeder.t - 0.005)
+    assert not sample.valid and sample.fault == "input_invalid"
+
+
 def test_far_forward_jump_resets_to_init():
     feeder = started()
     feeder.t += 3600.0

@@ -159,6 +159,7 @@ def check_sample(sample, t: float, oracle: Oracle) -> None:
         last = oracle.last_accepted_t.get(name)
         assert last is not None, f"valid sample without any accepted {name} frame"
         assert t - last <= TIMEOUT_S + 1e-9, f"{name} is {t - last:.3f} s old"
+        assert t - last >= 0.0, f"{name}'s last frame is stamped after the sample"
         assert oracle.last_data_accepted[name], f"the last {name} frame was not OK"
     assert set(sample.values) == {
         "BucketCylPressureDiff",

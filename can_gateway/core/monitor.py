@@ -18,6 +18,11 @@ least the `recovery_samples`-th clean sample in a row (so after any fault,
 recovery takes that many consecutive good samples); otherwise it carries no
 values at all, so nothing downstream can compute from invalid data by mistake.
 
+Timestamps: a frame older than the newest one (by up to `backwards_reset_s`)
+is rejected and changes nothing; a bigger step back, or a step forward of more
+than `forward_jump_s`, means the clock jumped: every message goes back to INIT.
+A sample asked for a time before a message's latest frame is not valid.
+
 Bus error frames are only counted here; what they do to the command is the
 pipeline's business (it sees their error class).
 
@@ -131,7 +136,8 @@ class MonitorConfig:
     max_error_cycles: int = 2  # more bad checks than this in the window: INVALID
     recovery_samples: int = 3  # consecutive clean samples (the last one valid) after any fault
     forward_jump_s: float = 1.0  # a frame this far after the previous one resets to INIT
-    backwards_tolerance_s: float = 0.0  # frames older than the newest by more are rejected
+    backwards_tolerance_s: float = 0.0  # frames older than the newest by more are rejected...
+    backwards_reset_s: float = 1.0  # ...unless older by more than this: the clock was set back
 
     def __post_init__(self) -> None:
         if self.timeout_s is not None and not (
@@ -146,8 +152,10 @@ class MonitorConfig:
             raise ValueError("min_ok_cycles must be 1..window_size")
         if self.max_error_cycles < 0:
             raise ValueError("max_error_cycles must be >= 0")
-        if self.forward_jump_s <= 0 or self.backwards_tolerance_s < 0:
-            raise ValueError("forward_jump_s must be > 0 and backwards_tolerance_s >= 0")
+        if self.forward_jump_s <= 0 or not 0 <= self.backwards_tolerance_s < self.backwards_reset_s:
+            raise ValueError(
+                "forward_jump_s must be > 0 and 0 <= backwards_tolerance_s < backwards_reset_s"
+            )
 
 
 def default_message_specs() -> dict[str, MessageSpec]:
@@ -346,7 +354,11 @@ class InputMonitor:
         self._set_state(name, rx, event)
 
     def _is_stale(self, rx: _Receiver, t: float) -> bool:
-        return rx.last_valid_t is None or t - rx.last_valid_t > rx.timeout_s
+        """No valid frame within the timeout before t (a frame stamped after t does not count)."""
+        if rx.last_valid_t is None:
+            return True
+        age = t - rx.last_valid_t
+        return age > rx.timeout_s or age < -self.config.backwards_tolerance_s - 1e-9
 
     def _expire(self, t: float) -> None:
         for name, rx in self._receivers.items():
@@ -387,11 +399,17 @@ class InputMonitor:
             return self._verdict(FrameVerdict("bad_timestamp", False, message, detail=repr(t)))
         last = self._last_frame_t
         if last is not None and t < last - self.config.backwards_tolerance_s:
-            # Rejected without touching state, so an old frame cannot rewind anything.
-            return self._verdict(
-                FrameVerdict("time_backwards", False, message, detail=f"{t - last:+.6f} s")
-            )
-        if last is not None and t - last > self.config.forward_jump_s:
+            if last - t <= self.config.backwards_reset_s:
+                # A stray old frame: rejected without touching state, so it cannot rewind anything.
+                return self._verdict(
+                    FrameVerdict("time_backwards", False, message, detail=f"{t - last:+.6f} s")
+                )
+            # The clock was set back (a new log segment, a clock step): start over from INIT
+            # rather than rejecting everything until the clock catches up.
+            self._count("event.time_jump_backward")
+            self.reset()
+            last = None
+        elif last is not None and t - last > self.config.forward_jump_s:
             self._count("event.time_jump_forward")
             self.reset()
         self._last_frame_t = t if last is None else max(t, last)
@@ -532,6 +550,8 @@ class InputMonitor:
     def _message_fault(self, rx: _Receiver, t: float) -> Fault | None:
         if rx.state is E2EState.NO_DATA:
             return Fault.STARTING
+        if rx.last_valid_t is not None and t - rx.last_valid_t < -self.config.backwards_tolerance_s:
+            return Fault.INPUT_INVALID  # asked about a time before its latest frame: clock trouble
         if self._is_stale(rx, t):
             return Fault.INPUT_TIMEOUT if rx.good_checks else Fault.STARTING
         if rx.state is E2EState.INIT and rx.last_good:
