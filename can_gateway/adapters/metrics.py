@@ -1,0 +1,99 @@
+"""Optional Prometheus endpoint (prometheus-client, the `metrics` extra).
+
+The pipeline knows nothing of this: the service copies the pipeline's
+counters here after each batch of work (as deltas), and the pipeline's
+inference hook feeds the latency histogram.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class Metrics:
+    """Counters, a latency histogram and phase durations in their own registry."""
+
+    def __init__(self) -> None:
+        from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.frames_in = Counter("can_gateway_frames_in", "CAN frames received", registry=r)
+        self.frames_out = Counter("can_gateway_frames_out", "Commands sent on the bus", registry=r)
+        self.rejected = Counter(
+            "can_gateway_frames_rejected",
+            "Received frames rejected, by reason",
+            ["reason"],
+            registry=r,
+        )
+        self.queue_drops = Counter(
+            "can_gateway_queue_drops",
+            "Received frames dropped because the queue was full",
+            registry=r,
+        )
+        self.tx_drops = Counter(
+            "can_gateway_tx_drops", "Commands not sent, by reason", ["reason"], registry=r
+        )
+        self.error_frames = Counter(
+            "can_gateway_error_frames", "Bus error frames received", registry=r
+        )
+        self.reconnects = Counter(
+            "can_gateway_bus_reconnects", "Bus reopened after it went away", registry=r
+        )
+        self.decisions = Counter(
+            "can_gateway_decisions", "Decisions (50 Hz ticks), by phase", ["phase"], registry=r
+        )
+        self.inference = Histogram(
+            "can_gateway_inference_seconds",
+            "Model inference time per window",
+            buckets=(5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2),
+            registry=r,
+        )
+        self.phase_duration = Histogram(
+            "can_gateway_phase_duration_seconds",
+            "How long each supervised phase lasted",
+            ["phase"],
+            buckets=(0.5, 1, 2, 3, 5, 8, 13, 20, 40, 90),
+            registry=r,
+        )
+        self.bus_up = Gauge("can_gateway_bus_up", "1 while the bus is open", registry=r)
+        self._seen: dict[str, int] = {}
+        self._phase: str | None = None
+        self._phase_since = 0.0
+
+    def observe_inference(self, seconds: float) -> None:
+        self.inference.observe(seconds)
+
+    def _delta(self, key: str, value: int) -> int:
+        previous = self._seen.get(key, 0)
+        self._seen[key] = value
+        return max(0, value - previous)
+
+    def sync(self, pipeline: Any, queue_drops: int = 0) -> None:
+        """Copy the pipeline's counters (monotonic) as increments."""
+        c = pipeline.counters
+        self.frames_in.inc(self._delta("frames_in", c.frames_in))
+        self.error_frames.inc(self._delta("error_frames", c.error_frames))
+        self.queue_drops.inc(self._delta("queue_drops", queue_drops))
+        for reason, n in c.rejected.items():
+            self.rejected.labels(reason).inc(self._delta(f"rejected.{reason}", n))
+        for phase, n in c.phase_ticks.items():
+            self.decisions.labels(phase).inc(self._delta(f"phase.{phase}", n))
+
+    def on_decision(self, t: float, phase: str) -> None:
+        if phase != self._phase:
+            if self._phase is not None:
+                self.phase_duration.labels(self._phase).observe(max(0.0, t - self._phase_since))
+            self._phase, self._phase_since = phase, t
+
+    def serve(self, address: str, port: int) -> None:
+        from prometheus_client import start_http_server
+
+        start_http_server(port, addr=address, registry=self.registry)
+
+
+def make_metrics(enabled: bool) -> Metrics | None:
+    """A Metrics object when enabled; ModuleNotFoundError (clear) when prometheus-client is missing."""
+    if not enabled:
+        return None
+    return Metrics()

@@ -1,0 +1,62 @@
+"""`can-gateway run`: the gateway service on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "the gateway service: frames in, phase and regeneration commands out, at 50 Hz"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="settings TOML (default: $CAN_GATEWAY_CONFIG, else built-in defaults)",
+    )
+    parser.add_argument(
+        "--interface",
+        help="python-can interface (overrides bus.interface), e.g. socketcan, virtual",
+    )
+    parser.add_argument("--channel", help="bus channel (overrides bus.channel), e.g. can0")
+    parser.add_argument(
+        "--bitrate", type=int, help="bit rate for interfaces that set it (overrides bus.bitrate)"
+    )
+    parser.add_argument("--model", help="ONNX model (overrides model.path)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from can_gateway.adapters.bus import BusConfigError
+    from can_gateway.cli import CliError
+    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.logs import configure_logging
+    from can_gateway.runtime import StartupError
+    from can_gateway.service import build_service
+
+    bus_overrides = {
+        k: v
+        for k, v in (
+            ("interface", args.interface),
+            ("channel", args.channel),
+            ("bitrate", args.bitrate),
+        )
+        if v is not None
+    }
+    overrides = {"bus": bus_overrides} if bus_overrides else {}
+    if args.model:
+        overrides["model"] = {"path": args.model}
+    try:
+        settings = load_settings(args.config, overrides=overrides)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    log = configure_logging(settings.log.level, settings.log.format)
+    try:
+        service = build_service(settings, log=log)
+        return asyncio.run(service.run())
+    except (StartupError, BusConfigError) as exc:
+        log.error("cannot start", error=str(exc))
+        raise CliError(str(exc)) from None
+    except KeyboardInterrupt:
+        return 0

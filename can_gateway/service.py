@@ -1,0 +1,423 @@
+"""The live gateway: a python-can bus around the Pipeline, on an asyncio loop.
+
+    bus -> (fd reader or Notifier thread) -> bounded queue (drops counted)
+        -> TickDriver(Pipeline) on the frames' clock -> 50 Hz commands -> bus
+
+What lives here is lifecycle and I/O policy only: opening the bus, reading
+it without a thread where it has a file descriptor, reopening it with
+exponential backoff when the interface goes down or away (never exiting for
+that), retrying a full transmit queue briefly and then counting the drop,
+logging bus-fault changes once, and on SIGTERM/SIGINT sending one last
+"Phase unknown, RegenEnable 0" before closing. Decisions are the Pipeline's.
+
+Ticks: tick T (on the absolute 20 ms grid, wall clock, the clock python-can
+stamps frames with) runs at T + settle_s, after every frame stamped before T
+has been applied; so the live decisions are those a replay of the received
+frames gives (`recorder` captures exactly what was applied).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import math
+import signal
+import time
+from collections.abc import Callable
+from typing import Any
+
+from can_gateway.adapters import bus as busmod
+from can_gateway.config import Settings
+from can_gateway.core.signals import MACHINE_MESSAGES
+from can_gateway.pipeline import Pipeline, TickDriver, TickResult
+
+RESTAMP_LIMIT_S = 1.0  # a frame stamped further than this from our clock gets our clock's time
+READ_BURST = 256  # frames read per readiness callback before yielding to the loop
+METRICS_EVERY_TICKS = 25
+
+
+def _notify() -> Any:
+    """can_gateway.adapters.notify if present (sd_notify; no-ops without NOTIFY_SOCKET)."""
+    try:
+        from can_gateway.adapters import notify
+    except ImportError:
+        return None
+    return notify
+
+
+class GatewayService:
+    """One gateway on one bus. `await service.run()` returns 0 after SIGTERM/SIGINT or `stop()`."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        pipeline: Pipeline,
+        *,
+        log: Any,
+        metrics: Any | None = None,
+        bus_factory: Callable[[], Any] | None = None,
+        clock: Callable[[], float] = time.time,
+        on_ready: Callable[[], None] | None = None,
+        on_progress: Callable[[], None] | None = None,
+        on_tick: Callable[[TickResult], None] | None = None,
+        recorder: Callable[[float, int, bytes, dict[str, bool]], None] | None = None,
+        handle_signals: bool = True,
+    ) -> None:
+        self.settings = settings
+        self.pipeline = pipeline
+        self.log = log
+        self.metrics = metrics
+        self.clock = clock
+        self.driver = TickDriver(pipeline, recorder=recorder)
+        notify = _notify()
+        self._notify = notify
+        self.on_ready = (
+            on_ready
+            if on_ready is not None
+            else (lambda: notify and notify.ready("gateway running"))
+        )
+        self.on_progress = (
+            on_progress if on_progress is not None else (lambda: notify and notify.watchdog())
+        )
+        self.on_tick = on_tick
+        self.handle_signals = handle_signals
+        filters = busmod.acceptance_filters(
+            pipeline.codec, MACHINE_MESSAGES, settings.bus.source_addresses
+        )
+        self._bus_factory = (
+            bus_factory
+            if bus_factory is not None
+            else (lambda: busmod.open_bus(settings.bus, filters))
+        )
+
+        self.queue: collections.deque[Any] = collections.deque()
+        self.queue_size = settings.bus.receive_queue_size
+        self.queue_drops = 0
+        self.tx_drops: dict[str, int] = {}
+        self.tx_refused = 0
+        self.restamped = 0
+        self.reconnects = 0
+        self.bus: Any | None = None
+        self._notifier: Any | None = None
+        self._fd: int | None = None
+        self._bus_was_open = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop = asyncio.Event()
+        self._wake = asyncio.Event()
+        self._reconnect_task: asyncio.Task[None] | None = None
+        self.last_progress = -math.inf  # monotonic time of the last tick
+        self.ready = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def stop(self) -> None:
+        """Ask the service to end (safe command, close, return 0)."""
+        self._stop.set()
+        self._wake.set()
+
+    async def run(self) -> int:
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        self._wake = asyncio.Event()
+        if self.handle_signals:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                # Outside the main thread this fails: then the caller stops us.
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    self._loop.add_signal_handler(sig, self._on_signal, sig)
+        try:
+            await self._connect()
+            if self._stop.is_set():
+                return 0
+            self.driver.start(self.clock())
+            self.ready = True
+            self.log.info(
+                "gateway ready",
+                interface=self.settings.bus.interface,
+                channel=self.settings.bus.channel,
+            )
+            self.on_ready()
+            watchdog = asyncio.ensure_future(self._watchdog())
+            try:
+                await self._main_loop()
+            finally:
+                watchdog.cancel()
+        finally:
+            self._shutdown()
+        return 0
+
+    def _on_signal(self, sig: int) -> None:
+        self.log.info("stopping", signal=signal.Signals(sig).name)
+        self.stop()
+
+    def _shutdown(self) -> None:
+        """Last word on the bus: Phase unknown, RegenEnable 0; then close."""
+        if self._reconnect_task is not None:
+            self._reconnect_task.cancel()
+        if self._notify is not None:
+            self._notify.stopping("gateway stopping")
+        if self.bus is not None:
+            can_id, data = self.pipeline.safe_command()
+            sent = self._send(can_id, data)
+            self.log.info(
+                "safe command sent" if sent else "safe command not sent",
+                phase="unknown",
+                regen=False,
+            )
+        self._close_bus()
+        if self.metrics is not None:
+            self.metrics.sync(self.pipeline, self.queue_drops)
+
+    # ------------------------------------------------------------------ bus open / reopen
+    async def _connect(self) -> None:
+        """Open the bus; on a vanished interface retry with exponential backoff until stopped."""
+        delay = self.settings.bus.reconnect_initial_s
+        announced = False
+        while not self._stop.is_set():
+            try:
+                bus = self._bus_factory()
+            except busmod.BusConfigError:
+                raise
+            except Exception as exc:
+                if not self._retryable(exc):
+                    raise
+                if not announced:
+                    self.log.warning("bus unavailable, retrying", error=str(exc), retry_s=delay)
+                    announced = True
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._stop.wait(), delay)
+                delay = min(delay * 2, self.settings.bus.reconnect_max_s)
+                continue
+            self._attach(bus)
+            if self._bus_was_open:
+                self.reconnects += 1
+                if self.metrics is not None:
+                    self.metrics.reconnects.inc()
+                self.log.info("bus reopened", reconnects=self.reconnects)
+            self._bus_was_open = True
+            if self.metrics is not None:
+                self.metrics.bus_up.set(1)
+            return
+
+    def _retryable(self, exc: BaseException) -> bool:
+        import can
+
+        if busmod.is_reconnect_error(exc):
+            return True
+        # Vendor drivers report an unplugged adapter as an initialisation error.
+        return isinstance(exc, can.CanInitializationError) and self._bus_was_open
+
+    def _attach(self, bus: Any) -> None:
+        import can
+
+        assert self._loop is not None
+        self.bus = bus
+        fd = busmod.bus_fileno(bus)
+        if fd is not None:
+            self._fd = fd
+            self._loop.add_reader(fd, self._on_readable)
+            return
+        loop = self._loop
+        service = self
+
+        class _Listener(can.Listener):
+            def on_message_received(self, msg: can.Message) -> None:
+                loop.call_soon_threadsafe(service._push, msg)
+
+            def on_error(self, exc: Exception) -> None:
+                loop.call_soon_threadsafe(service._bus_failed, exc)
+
+        self._notifier = can.Notifier(bus, [_Listener()], timeout=0.1)
+
+    def _close_bus(self) -> None:
+        if self._fd is not None and self._loop is not None:
+            with contextlib.suppress(ValueError, OSError):
+                self._loop.remove_reader(self._fd)
+        self._fd = None
+        if self._notifier is not None:
+            with contextlib.suppress(Exception):
+                self._notifier.stop(timeout=0.2)
+            self._notifier = None
+        if self.bus is not None:
+            with contextlib.suppress(Exception):
+                self.bus.shutdown()
+            self.bus = None
+        if self.metrics is not None:
+            self.metrics.bus_up.set(0)
+
+    def _bus_failed(self, exc: BaseException) -> None:
+        """Reading or writing failed: close, and reopen in the background; ticks go on meanwhile."""
+        if self.bus is None or self._stop.is_set():
+            return
+        self.log.warning("bus lost, reconnecting", error=str(exc), errno=busmod.error_errno(exc))
+        self._close_bus()
+        if self._reconnect_task is None or self._reconnect_task.done():
+            self._reconnect_task = asyncio.ensure_future(self._reconnect())
+
+    async def _reconnect(self) -> None:
+        try:
+            await self._connect()
+        except Exception as exc:  # a reopen that fails for another reason: keep trying, slowly
+            self.log.error("bus reopen failed", error=str(exc))
+            await asyncio.sleep(self.settings.bus.reconnect_max_s)
+            self._reconnect_task = asyncio.ensure_future(self._reconnect())
+
+    # ------------------------------------------------------------------ receive
+    def _on_readable(self) -> None:
+        bus = self.bus
+        if bus is None:
+            return
+        try:
+            for _ in range(READ_BURST):
+                msg = bus.recv(0.0)
+                if msg is None:
+                    break
+                self._push(msg)
+        except Exception as exc:
+            self._bus_failed(exc)
+
+    def _push(self, msg: Any) -> None:
+        """Into the bounded queue; when it is full the oldest frame goes, counted."""
+        if len(self.queue) >= self.queue_size:
+            self.queue.popleft()
+            self.queue_drops += 1
+        self.queue.append(msg)
+        self._wake.set()
+
+    def _drain(self) -> None:
+        queue = self.queue
+        driver = self.driver
+        now = self.clock()
+        while queue:
+            msg = queue.popleft()
+            t = msg.timestamp
+            if (
+                not isinstance(t, float | int)
+                or not math.isfinite(t)
+                or abs(t - now) > RESTAMP_LIMIT_S
+            ):
+                t = now  # an interface with another clock (or none): our receive time
+                self.restamped += 1
+            results = driver.frame(
+                float(t),
+                msg.arbitration_id,
+                msg.data,
+                is_extended=msg.is_extended_id,
+                is_remote=msg.is_remote_frame,
+                is_error=msg.is_error_frame,
+            )
+            if results:
+                self._handle(results)
+
+    # ------------------------------------------------------------------ ticks and send
+    async def _main_loop(self) -> None:
+        settle = self.settings.gateway.settle_s
+        ticks = 0
+        while not self._stop.is_set():
+            next_t = self.driver.next_tick_t
+            delay = (next_t + settle - self.clock()) if next_t is not None else 0.02
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), min(delay, 1.0))
+            self._wake.clear()
+            self._drain()
+            results = self.driver.advance(self.clock() - settle)
+            if results:
+                self._handle(results)
+                ticks += len(results)
+                if self.metrics is not None and ticks >= METRICS_EVERY_TICKS:
+                    self.metrics.sync(self.pipeline, self.queue_drops)
+                    ticks = 0
+
+    def _handle(self, results: list[TickResult]) -> None:
+        for result in results:
+            if result.command is not None:
+                self._send(*result.command)
+            if self.metrics is not None:
+                self.metrics.on_decision(result.decision["t"], result.decision["phase"])
+            if self.on_tick is not None:
+                self.on_tick(result)
+        self.last_progress = time.monotonic()
+        for event in self.pipeline.drain_events():
+            self.log.warning(event.name, t=round(event.t, 3), **event.detail)
+
+    def _drop(self, reason: str) -> None:
+        self.tx_drops[reason] = self.tx_drops.get(reason, 0) + 1
+        if self.metrics is not None:
+            self.metrics.tx_drops.labels(reason).inc()
+
+    def _send(self, can_id: int, data: bytes) -> bool:
+        """Send one of the gateway's own frames; a full TX queue is retried briefly, then dropped."""
+        import can
+
+        if not self.pipeline.may_send(can_id):
+            self.tx_refused += 1  # only the gateway's own DBC messages ever leave
+            self._drop("not_allowed")
+            return False
+        bus = self.bus
+        if bus is None:
+            self._drop("bus_down")
+            return False
+        msg = can.Message(arbitration_id=can_id, is_extended_id=True, data=data, check=False)
+        retries = self.settings.bus.send_retries
+        for attempt in range(retries + 1):
+            try:
+                bus.send(msg, timeout=self.settings.bus.send_retry_delay_s)
+            except Exception as exc:
+                if busmod.is_tx_full(exc) and attempt < retries:
+                    time.sleep(self.settings.bus.send_retry_delay_s)
+                    continue
+                if busmod.is_tx_full(exc):
+                    self._drop("tx_full")
+                    return False
+                if busmod.is_reconnect_error(exc) or isinstance(exc, can.CanError | OSError):
+                    self._drop("bus_error")
+                    self._bus_failed(exc)
+                    return False
+                raise
+            if self.metrics is not None:
+                self.metrics.frames_out.inc()
+            return True
+        return False
+
+    # ------------------------------------------------------------------ watchdog
+    async def _watchdog(self) -> None:
+        """Calls on_progress (WATCHDOG=1) only while ticks really happen."""
+        notify = self._notify
+        interval = notify.watchdog_interval() if notify is not None else None
+        interval = interval or 0.5  # no systemd watchdog: still call a custom on_progress
+        stall_s = self.settings.gateway.stall_s
+        while True:
+            if time.monotonic() - self.last_progress < stall_s:
+                self.on_progress()
+            await asyncio.sleep(interval)
+
+    def status_line(self) -> str:
+        c = self.pipeline.counters
+        return (
+            f"frames {c.frames_in} in, {sum(c.rejected.values())} rejected, {c.frames_out} commands, "
+            f"queue drops {self.queue_drops}, tx drops {sum(self.tx_drops.values())}"
+        )
+
+
+def build_service(
+    settings: Settings, *, model: str | None = None, log: Any, **kwargs: Any
+) -> GatewayService:
+    """Pipeline + metrics (+ its HTTP endpoint) + service from settings; StartupError for the user."""
+    from can_gateway.adapters.metrics import make_metrics
+    from can_gateway.runtime import StartupError, build_pipeline
+
+    try:
+        metrics = make_metrics(settings.metrics.enabled)
+    except ModuleNotFoundError:
+        raise StartupError(
+            "metrics.enabled needs prometheus-client: pip install 'can-gateway[metrics]'"
+        ) from None
+    pipeline = build_pipeline(settings, model, metrics=metrics)
+    if metrics is not None:
+        try:
+            metrics.serve(settings.metrics.address, settings.metrics.port)
+        except OSError as exc:
+            raise StartupError(
+                f"metrics endpoint {settings.metrics.address}:{settings.metrics.port}: {exc.strerror}"
+            ) from None
+    return GatewayService(settings, pipeline, log=log, metrics=metrics, **kwargs)

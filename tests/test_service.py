@@ -1,0 +1,324 @@
+"""The live service on python-can's virtual bus (no hardware), and its fault policy with scripted buses."""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import io
+import threading
+import time
+import uuid
+
+import can
+import pytest
+from gateway_fixtures import cycle_signals, make_tiny_model
+
+from can_gateway.adapters import bus as busmod
+from can_gateway.adapters.codec import Codec
+from can_gateway.adapters.logfile import Frame
+from can_gateway.cli.replay import replay_frames
+from can_gateway.config import Settings
+from can_gateway.core import e2e
+from can_gateway.logs import configure_logging
+from can_gateway.runtime import build_pipeline
+from can_gateway.service import GatewayService
+
+LOG = configure_logging("warning", "json", io.StringIO())
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    return make_tiny_model(tmp_path_factory.mktemp("model"))
+
+
+class ScriptedMachine(threading.Thread):
+    """Sends both machine messages every 20 ms from an array of signals, like an ECU pair."""
+
+    def __init__(self, bus: can.BusABC, seconds: float) -> None:
+        super().__init__(daemon=True)
+        self.bus = bus
+        self.codec = Codec()
+        self.signals, _ = cycle_signals(cycles=3, seed=11)
+        self.n = int(seconds / 0.02)
+        self.stop_event = threading.Event()
+
+    def run(self) -> None:
+        start = time.monotonic()
+        for k in range(self.n):
+            if self.stop_event.wait(max(0.0, start + k * 0.02 - time.monotonic())):
+                return
+            bucket, speed, direction, drive, boom = self.signals[k % len(self.signals)]
+            hyd = self.codec.encode(
+                "WL_Hydraulics",
+                {"BucketCylPressureDiff": round(bucket, 1), "BoomCylPressureDiff": round(boom, 1)},
+                k % 16,
+            )
+            drv = self.codec.encode(
+                "WL_Drive",
+                {
+                    "VehicleSpeed": round(speed, 2),
+                    "DriveCircuitPressureDiff": round(drive, 1),
+                    "DirectionSelector": int(direction),
+                },
+                k % 16,
+            )
+            self.bus.send(
+                can.Message(
+                    arbitration_id=self.codec.frame_id("WL_Hydraulics"),
+                    data=hyd,
+                    is_extended_id=True,
+                )
+            )
+            self.bus.send(
+                can.Message(
+                    arbitration_id=self.codec.frame_id("WL_Drive"), data=drv, is_extended_id=True
+                )
+            )
+
+
+def run_service(service: GatewayService, seconds: float) -> int:
+    async def main() -> int:
+        asyncio.get_running_loop().call_later(seconds, service.stop)
+        return await service.run()
+
+    return asyncio.run(main())
+
+
+def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
+    channel = f"live-{uuid.uuid4().hex}"
+    settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
+    received: list[Frame] = []
+    live: list[dict] = []
+    sent: list[can.Message] = []
+    service = GatewayService(
+        settings,
+        build_pipeline(settings, model_path),
+        log=LOG,
+        handle_signals=False,
+        recorder=lambda t, i, d, f: received.append(
+            Frame(t, i, d, f["is_extended"], f["is_remote"], f["is_error"])
+        ),
+        on_tick=lambda r: live.append(r.decision),
+    )
+    start_clock = []
+    service.on_ready = lambda: start_clock.append(service.driver.next_tick_t)
+    machine_bus = can.Bus(interface="virtual", channel=channel)
+    listener = can.Bus(interface="virtual", channel=channel)
+    machine = ScriptedMachine(machine_bus, seconds=6.0)
+    notifier = can.Notifier(listener, [sent.append])
+    try:
+        machine.start()
+        assert run_service(service, 4.0) == 0
+    finally:
+        machine.stop_event.set()
+        machine.join(2)
+        notifier.stop()
+        machine_bus.shutdown()
+        listener.shutdown()
+
+    assert len(received) > 300 and len(live) > 190
+    assert {d["phase"] for d in live} >= {"travel", "loading"}
+    # ticks every 20 ms of the wall clock, one decision each
+    ts = [d["t"] for d in live]
+    assert all(abs(b - a - 0.02) < 1e-6 for a, b in zip(ts, ts[1:], strict=False))
+
+    replayed: list[dict] = []
+    replay_frames(
+        build_pipeline(settings, model_path),
+        received,
+        on_decision=replayed.append,
+        start_t=start_clock[0] - 0.02,
+    )
+    assert replayed[: len(live)] == live
+
+    commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) == 0xFF20]
+    assert len(commands) >= len(live)  # every tick's command, plus the final safe one
+    assert all(e2e.checksum_ok(0xFF20, bytes(m.data)) for m in commands)
+    last = (
+        Codec()
+        .db.get_message_by_name("GW_PhaseCommand")
+        .decode(bytes(commands[-1].data), decode_choices=False)
+    )
+    assert last["Phase"] == 3 and last["RegenEnable"] == 0  # the last word after stop()
+
+
+class FlakyBus:
+    """A bus whose send/recv fail on cue, as a vanished SocketCAN interface or full TX queue does."""
+
+    def __init__(
+        self, log: list[str], tx_full: int = 0, fail_after_sends: int | None = None
+    ) -> None:
+        self.log = log
+        self.tx_full = tx_full
+        self.fail_after_sends = fail_after_sends
+        self.sent: list[can.Message] = []
+        self.closed = False
+
+    def fileno(self) -> int:
+        raise NotImplementedError
+
+    def recv(self, timeout=None):
+        time.sleep(min(timeout or 0.01, 0.01))
+        return None
+
+    def send(self, msg, timeout=None):
+        if self.tx_full > 0:
+            self.tx_full -= 1
+            raise can.CanOperationError(
+                "Failed to transmit: No buffer space available", errno.ENOBUFS
+            )
+        if self.fail_after_sends is not None and len(self.sent) >= self.fail_after_sends:
+            raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+        self.sent.append(msg)
+
+    def shutdown(self):
+        self.closed = True
+        self.log.append("shutdown")
+
+    channel_info = "flaky"  # python-can's Notifier names its thread with it
+
+
+def test_interface_down_is_reopened_with_backoff_and_never_ends_the_service(model_path):
+    settings = Settings.model_validate(
+        {"bus": {"reconnect_initial_s": 0.05, "reconnect_max_s": 0.2}}
+    )
+    events: list[str] = []
+    opened: list[FlakyBus] = []
+    attempts: list[float] = []
+
+    def factory():
+        attempts.append(time.monotonic())
+        n = len(attempts)
+        if n in (2, 3, 4):  # the interface stays gone for a while
+            raise can.CanOperationError("No such device", errno.ENODEV)
+        bus = FlakyBus(events, fail_after_sends=10 if n == 1 else None)
+        opened.append(bus)
+        return bus
+
+    service = GatewayService(
+        settings,
+        build_pipeline(settings, model_path),
+        log=LOG,
+        handle_signals=False,
+        bus_factory=factory,
+    )
+    assert run_service(service, 1.5) == 0
+    assert len(opened) == 2 and service.reconnects == 1
+    gaps = [b - a for a, b in zip(attempts[1:], attempts[2:], strict=False)]
+    assert gaps[1] > gaps[0] * 1.5  # exponential backoff
+    assert service.tx_drops.get("bus_down", 0) > 0  # ticks went on while the bus was away
+    assert len(opened[1].sent) > 20
+    assert opened[0].closed and opened[1].closed
+
+
+def test_full_transmit_queue_is_retried_then_dropped_and_counted(model_path):
+    settings = Settings.model_validate({"bus": {"send_retries": 2, "send_retry_delay_s": 0.0}})
+    bus = FlakyBus(
+        [], tx_full=4
+    )  # first command: 3 tries all full -> dropped; second: ok after 1 retry
+    service = GatewayService(
+        settings,
+        build_pipeline(settings, model_path),
+        log=LOG,
+        handle_signals=False,
+        bus_factory=lambda: bus,
+    )
+    assert run_service(service, 0.5) == 0
+    assert service.tx_drops.get("tx_full") == 1
+    assert len(bus.sent) > 10
+
+
+def test_only_the_gateways_own_messages_leave(model_path):
+    settings = Settings()
+    bus = FlakyBus([])
+    service = GatewayService(
+        settings,
+        build_pipeline(settings, model_path),
+        log=LOG,
+        handle_signals=False,
+        bus_factory=lambda: bus,
+    )
+    service.bus = bus
+    codec = Codec()
+    for message in codec.db.messages:
+        for sa in (0x00, 0x03, 0x21, 0x80, 0xFE):
+            can_id = (message.frame_id & ~0xFF) | sa
+            service._send(can_id, bytes(8))
+    own = codec.frame_id("GW_PhaseCommand", 0x80)
+    assert [m.arbitration_id for m in bus.sent] == [own]
+    assert service.tx_refused == 3 * 5 - 1
+
+
+def test_queue_drops_the_oldest_and_counts(model_path):
+    settings = Settings.model_validate({"bus": {"receive_queue_size": 8}})
+    service = GatewayService(
+        settings, build_pipeline(settings, model_path), log=LOG, handle_signals=False
+    )
+    for i in range(20):
+        service._push(can.Message(arbitration_id=i, is_extended_id=True))
+    assert service.queue_drops == 12
+    assert [m.arbitration_id for m in service.queue] == list(range(12, 20))
+
+
+def test_acceptance_filters_match_by_pgn_or_by_source_address():
+    codec = Codec()
+    filters = busmod.acceptance_filters(codec, ("WL_Hydraulics", "WL_Drive"))
+    bus = can.Bus(interface="virtual", channel=f"f-{uuid.uuid4().hex}", can_filters=filters)
+    try:
+
+        def passes(can_id: int) -> bool:
+            return bus._matches_filters(can.Message(arbitration_id=can_id, is_extended_id=True))
+
+        assert (
+            passes(0x18FF1021) and passes(0x18FF10AA) and passes(0x0CFF1103)
+        )  # any SA, any priority
+        assert not passes(0x18FF2080) and not passes(0x18FEF100)
+    finally:
+        bus.shutdown()
+    narrow = busmod.acceptance_filters(codec, ("WL_Hydraulics",), (0x21,))
+    assert narrow == [{"can_id": 0x00FF1021, "can_mask": 0x03FFFFFF, "extended": True}]
+
+
+def test_bus_errors_are_classified():
+    assert busmod.is_reconnect_error(can.CanOperationError("x", errno.ENETDOWN))
+    assert busmod.is_reconnect_error(OSError(errno.ENODEV, "No such device"))
+    assert not busmod.is_reconnect_error(can.CanOperationError("x", errno.ENOBUFS))
+    assert busmod.is_tx_full(can.CanOperationError("Failed to transmit", errno.ENOBUFS))
+    assert busmod.is_tx_full(can.CanOperationError("Transmit buffer full"))
+
+
+def test_sigterm_sends_the_safe_command_closes_and_returns_0_within_1_s(model_path):
+    import os
+    import signal
+
+    channel = f"term-{uuid.uuid4().hex}"
+    settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
+    service = GatewayService(settings, build_pipeline(settings, model_path), log=LOG)
+    listener = can.Bus(interface="virtual", channel=channel)
+    sent: list[can.Message] = []
+    notifier = can.Notifier(listener, [sent.append])
+    marks: dict[str, float] = {}
+
+    async def main() -> int:
+        def term() -> None:
+            marks["signal"] = time.monotonic()
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        asyncio.get_running_loop().call_later(0.5, term)
+        return await service.run()
+
+    try:
+        assert asyncio.run(main()) == 0
+        marks["done"] = time.monotonic()
+        time.sleep(0.05)
+    finally:
+        notifier.stop()
+        listener.shutdown()
+    assert marks["done"] - marks["signal"] < 1.0
+    assert service.bus is None  # closed
+    last = (
+        Codec()
+        .db.get_message_by_name("GW_PhaseCommand")
+        .decode(bytes(sent[-1].data), decode_choices=False)
+    )
+    assert last["Phase"] == 3 and last["RegenEnable"] == 0 and last["PhaseConfidence"] == 0
