@@ -1,0 +1,38 @@
+#!/bin/sh
+# Runs inside the VM started by tests/vcan/run, as root, with the host's files
+# visible read-only. Usage: inside.sh OUTDIR KERNEL_DIR [pytest args...]
+# Brings up vcan0/vcan1 and runs the vcan-marked tests. Nothing may write into
+# the checkout: bytecode and pytest's cache are off, temp files go to OUTDIR.
+set -u
+OUT=$1
+KERNEL_DIR=$2
+shift 2
+ROOT=$(cd "$(dirname "$0")/../.." && pwd)
+
+# guest clock readings only say where the minutes go; they are no benchmark
+stamp() { echo "[guest +$(( $(date +%s) - T0 )) s] $*"; }
+T0=$(date +%s)
+stamp "kernel $(uname -r) up"
+# Debian's package has no modules.dep; the harness ran depmod under KERNEL_DIR.
+for module in can can-raw vcan can-gw; do
+    modprobe -d "$KERNEL_DIR" "$module" || { echo "modprobe $module failed"; exit 90; }
+done
+for link in vcan0 vcan1; do
+    ip link add dev "$link" type vcan || { echo "ip link add $link failed"; exit 91; }
+    ip link set up "$link" || exit 91
+done
+ip -brief link show type vcan
+stamp "vcan0/vcan1 up"
+
+mkdir -p "$OUT/tmp"
+export CAN_GATEWAY_VCAN=1 TMPDIR="$OUT/tmp" HOME="$OUT/tmp" PYTHONDONTWRITEBYTECODE=1
+export PATH="$ROOT/.venv/bin:$PATH"
+# No entry-point scan of the whole venv for plugins: over 9p it costs minutes.
+export PYTEST_DISABLE_PLUGIN_AUTOLOAD=1
+cd "$ROOT" || exit 92
+# -m vcan overrides the addopts deselection; exit 5 (nothing collected) fails the stage.
+"$ROOT/.venv/bin/python" -m pytest -m vcan tests/vcan -p no:cacheprovider \
+    --basetemp="$OUT/tmp/pytest" --junitxml="$OUT/junit.xml" -rA "$@"
+rc=$?
+stamp "pytest exit $rc"
+exit $rc
