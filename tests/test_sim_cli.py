@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import can
+import pytest
 
+from can_gateway.paths import default_dbc
 from can_gateway.sim import read_truth_csv
 
 
@@ -68,3 +71,24 @@ def test_bad_options_give_one_line_errors(tmp_path: Path) -> None:
         )
     proc = run("--out", str(tmp_path / "z"), "--driver", "nobody")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_acceptance_30_cycles_under_a_minute_and_cantools_decodes_every_frame(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "s"
+    started = time.monotonic()
+    proc = run("--out", str(out), "--cycles", "30", "--seed", "7")
+    assert proc.returncode == 0, proc.stderr
+    assert time.monotonic() - started < 60
+    log = (out / "bus.log").read_bytes()
+    cantools = Path(sys.executable).with_name("cantools")
+    decoded = subprocess.run(
+        [str(cantools), "decode", str(default_dbc())], input=log, capture_output=True, timeout=600
+    )
+    assert decoded.returncode == 0
+    text = decoded.stdout.decode()
+    frames = log.count(b"\n")
+    assert text.count("WL_Hydraulics(") + text.count("WL_Drive(") == frames
+    assert "Unknown" not in text and "rror" not in text
