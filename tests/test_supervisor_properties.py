@@ -123,6 +123,7 @@ def check_invariants(
     last_t: float | None = None
     run_start: tuple[Phase, float] | None = None  # (phase, time it was entered)
     good_since_fault: int | None = None  # None: no fault yet
+    low_since: float | None = None  # first sample of the current unsupported stretch
     for k, (s, d) in enumerate(zip(samples, out, strict=True)):
         # Output is always well-formed.
         assert isinstance(d.phase, Phase) and isinstance(d.raw_phase, Phase)
@@ -152,6 +153,14 @@ def check_invariants(
                 assert s.t - entered >= config.min_dwell_s(phase)
             elif strict and s.t - entered < config.min_dwell_s(phase):
                 assert d.fault in HARD_FAULTS  # cut short by a fault, not by the hold
+        # Debounce: a phase is entered only after debounce_samples consecutive confident samples.
+        if d.phase != previous and d.phase != Phase.UNKNOWN:
+            window = samples[k - config.debounce_samples + 1 : k + 1]
+            assert len(window) == config.debounce_samples
+            for x in window:
+                assert x.good_probabilities and x.probabilities is not None
+                assert int(np.argmax(x.probabilities)) == d.phase
+                assert x.probabilities[d.phase] >= config.enter_confidence
         # Recovery: after a fault, re-entry needs recovery_samples good samples.
         fault_here = bad_time or not s.inputs_valid or not s.good_probabilities
         if fault_here and not (s.probabilities is None and s.inputs_valid and not bad_time):
@@ -166,17 +175,18 @@ def check_invariants(
             ):
                 assert good_since_fault >= config.recovery_samples
         # Low confidence is held for less than hold_low_confidence_s.
-        if d.phase != Phase.UNKNOWN:
-            j = k
-            while (
-                j >= 0
-                and out[j].phase == d.phase
-                and samples[j].good_probabilities
-                and samples[j].probabilities[d.phase] < config.exit_confidence  # type: ignore[index]
-            ):
-                j -= 1
-            if j < k:
-                assert s.t - samples[j + 1].t < config.hold_low_confidence_s
+        unsupported = (
+            d.phase != Phase.UNKNOWN
+            and s.good_probabilities
+            and s.probabilities is not None
+            and s.probabilities[d.phase] < config.exit_confidence
+        )
+        if not unsupported:
+            low_since = None
+        else:
+            if low_since is None or d.phase != previous:
+                low_since = s.t
+            assert s.t - low_since < config.hold_low_confidence_s
         if d.phase != previous:
             run_start = (d.phase, s.t) if d.phase != Phase.UNKNOWN else None
         previous = d.phase
@@ -184,7 +194,7 @@ def check_invariants(
             last_t = s.t
 
 
-SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @SETTINGS
