@@ -245,3 +245,15 @@ def test_bad_arguments_raise_one_clear_value_error(bad: dict) -> None:
     args = {"cycles": 2, "seed": 0, **bad}
     with pytest.raises(ValueError):
         simulate(args.pop("cycles"), args.pop("seed"), **args)
+
+
+def test_slice_keeps_arrays_and_cycles_aligned(run: SimulationResult) -> None:
+    c = run.cycles_info[3]
+    part = run.slice(c.start + 10, c.end + 10)
+    assert len(part.t) == c.end - c.start
+    assert part.t[0] == run.t[c.start + 10]
+    assert [i.index for i in part.cycles_info] == [3, 4]
+    assert part.cycles_info[0].start == 0 and part.cycles_info[-1].end == len(part.t)
+    np.testing.assert_array_equal(
+        part.state["velocity_mps"], run.state["velocity_mps"][c.start + 10 : c.end + 10]
+    )

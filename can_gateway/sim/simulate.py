@@ -124,6 +124,8 @@ def _check_args(
 ) -> tuple[str, ...]:
     if cycles < 1:
         raise ValueError(f"cycles must be >= 1, got {cycles}")
+    if isinstance(drivers, str):
+        drivers = (drivers,)
     chosen = tuple(drivers) if drivers else DRIVER_PROFILES
     unknown = [d for d in chosen if d not in PROFILES]
     if unknown:
@@ -207,6 +209,8 @@ def simulate(
     (paved 0.01, gravel 0.05, soft 0.3).
     """
     chosen = _check_args(cycles, drivers, material, label_noise, site, distance_m, angle_deg)
+    if not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     machine = params or MachineParams()
     rng = np.random.default_rng(seed)
     plan = Plan(machine)
