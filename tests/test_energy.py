@@ -311,3 +311,12 @@ def test_detection_cost_late_missed_dropout_and_false_events() -> None:
     # Worse detection never costs less.
     worse = energy.detection_cost(t, power, braking, ref, det & (t >= 2.5))
     assert worse.missed_j > cost.missed_j
+
+
+def test_account_without_speed_integrates_the_sent_limit() -> None:
+    account = RegenAccount()
+    for i in range(101):  # 2 s at 50 Hz, 10 kW allowed for the second half
+        t = i * 0.02
+        account.update(t, "travel", regen=t > 1.0, power_limit_w=10_000.0)
+    assert account.cycle_energy_j == pytest.approx(10_000.0, rel=0.03)
+    assert account.total_energy_j == account.cycle_energy_j

@@ -429,31 +429,33 @@ def energy_flows(
 class RegenAccount:
     """Estimate of recovered energy per Y cycle from the gateway's decisions stream.
 
-    Feed it one decision per sample (time, decided phase, RegenEnable, vehicle
-    speed, and the power limit that was sent). While regeneration is enabled
-    and the machine decelerates faster than rolling resistance alone would, the
-    estimate adds min(braking power x chain, limit) x dt. A cycle ends when the
-    phase enters loading again (the start of the next Y cycle); `update`
-    returns that cycle's energy then. Pure: time is an argument, no clock.
+    Feed it one decision per sample: time, decided phase, RegenEnable, and
+    what else is known of that sample, the vehicle speed and the power limit
+    that was sent. While regeneration is enabled and the machine decelerates
+    faster than rolling resistance alone would, the estimate adds
+    min(braking power x chain, limit) x dt; without a speed, the limit x dt
+    (what the command allowed). A cycle ends when the phase enters loading
+    again (the start of the next Y cycle); `update` returns that cycle's energy
+    then. Pure: time is an argument, no clock.
     """
 
     mass_kg: float = PAPER_MACHINE.loaded_mass_kg
     friction: float = TYPICAL_FRICTION
     params: MachineParams = PAPER_MACHINE
     max_gap_s: float = 0.5  # longer gaps between samples are not integrated over
-    cycle_energy_j: float = 0.0
-    total_energy_j: float = 0.0
-    completed_cycles_j: list[float] = field(default_factory=list)
-    _last_t: float | None = None
-    _last_speed: float | None = None
-    _last_phase: str | None = None
+    cycle_energy_j: float = field(default=0.0, init=False)
+    total_energy_j: float = field(default=0.0, init=False)
+    completed_cycles_j: list[float] = field(default_factory=list, init=False)
+    _last_t: float | None = field(default=None, init=False, repr=False)
+    _last_speed: float | None = field(default=None, init=False, repr=False)
+    _last_phase: str | None = field(default=None, init=False, repr=False)
 
     def update(
         self,
         t_s: float,
         phase: str,
         regen: bool,
-        speed_mps: float,
+        speed_mps: float | None = None,
         power_limit_w: float | None = None,
     ) -> float | None:
         """Account one decision; returns the finished cycle's energy (J) when a cycle closes."""
@@ -462,25 +464,34 @@ class RegenAccount:
             finished = self.cycle_energy_j
             self.completed_cycles_j.append(finished)
             self.cycle_energy_j = 0.0
-        valid = math.isfinite(t_s) and math.isfinite(speed_mps)
-        if valid and self._last_t is not None and self._last_speed is not None:
-            dt = t_s - self._last_t
-            if 0.0 < dt <= self.max_gap_s and regen:
-                deceleration = (abs(self._last_speed) - abs(speed_mps)) / dt
-                if deceleration > 0:
-                    mid_speed = 0.5 * (abs(self._last_speed) + abs(speed_mps))
-                    power = (
-                        braking_wheel_power_w(self.mass_kg, mid_speed, deceleration, self.friction)
-                        * self.params.regen_chain_efficiency
-                    )
-                    if power_limit_w is not None and math.isfinite(power_limit_w):
-                        power = min(power, max(0.0, power_limit_w))
-                    self.cycle_energy_j += power * dt
-                    self.total_energy_j += power * dt
-        if valid:
-            self._last_t = t_s
-            self._last_speed = speed_mps
         self._last_phase = phase
+        if not math.isfinite(t_s):
+            return finished
+        speed = speed_mps if speed_mps is not None and math.isfinite(speed_mps) else None
+        limit = (
+            max(0.0, power_limit_w)
+            if power_limit_w is not None and math.isfinite(power_limit_w)
+            else None
+        )
+        dt = t_s - self._last_t if self._last_t is not None else 0.0
+        if regen and 0.0 < dt <= self.max_gap_s:
+            power = 0.0
+            if speed is not None and self._last_speed is not None:
+                deceleration = (abs(self._last_speed) - abs(speed)) / dt
+                mid_speed = 0.5 * (abs(self._last_speed) + abs(speed))
+                power = (
+                    braking_wheel_power_w(self.mass_kg, mid_speed, deceleration, self.friction)
+                    * self.params.regen_chain_efficiency
+                )
+                if limit is not None:
+                    power = min(power, limit)
+            elif speed_mps is None and limit is not None:
+                power = limit
+            self.cycle_energy_j += power * dt
+            self.total_energy_j += power * dt
+        if speed_mps is None or speed is not None:
+            self._last_t = t_s
+            self._last_speed = speed
         return finished
 
 
