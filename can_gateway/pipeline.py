@@ -20,7 +20,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -63,14 +63,12 @@ class Scorer(Protocol):
     def predict(self, windows: np.ndarray) -> np.ndarray: ...
 
 
-@dataclass(frozen=True, slots=True)
-class TickResult:
+class TickResult(NamedTuple):
     decision: dict[str, Any]  # DESIGN.md decisions contract
     command: tuple[int, bytes] | None  # (29-bit id, 8 bytes) to send, None: send nothing
 
 
-@dataclass(frozen=True, slots=True)
-class PreparedTick:
+class PreparedTick(NamedTuple):
     """What stage 1 of a tick found: the inputs' state and where its window went."""
 
     t: float
@@ -86,6 +84,7 @@ class PreparedTick:
 
 
 _PHASES = tuple(Phase)
+_LABELS = tuple(p.label for p in Phase)
 _DIRECTIONS = {float(d.value): d for d in Direction}
 
 
@@ -250,13 +249,26 @@ def _fault_codes() -> dict[str, Any]:
     return {code.name.lower(): code for code in FaultCode}
 
 
-def _fault_name(fault: Any) -> str | None:
-    """None / FaultCode.NONE / 'none' -> None, anything else -> its short lower-case name."""
-    if fault is None:
-        return None
+def _fault_name_uncached(fault: Any) -> str | None:
     name = getattr(fault, "name", None)
     text = str(name if name is not None else getattr(fault, "value", fault)).lower()
     return None if text in ("none", "ok", "0", "") else text
+
+
+_FAULT_NAMES: dict[Any, str | None] = {None: None}
+
+
+def _fault_name(fault: Any) -> str | None:
+    """None / FaultCode.NONE / 'none' -> None, anything else -> its short lower-case name."""
+    try:
+        return _FAULT_NAMES[fault]
+    except KeyError:
+        name = _fault_name_uncached(fault)
+        if len(_FAULT_NAMES) < 256:
+            _FAULT_NAMES[fault] = name
+        return name
+    except TypeError:  # unhashable
+        return _fault_name_uncached(fault)
 
 
 _FAULT_CODES = _fault_codes()
@@ -333,6 +345,7 @@ class Pipeline:
         )
         self._machine_pgns = frozenset(codec.pgn(name) for name in MACHINE_MESSAGES)
         self._counter = 0
+        self._command_cache: dict[tuple[Any, ...], bytes] = {}
         self._sample = np.zeros(len(INPUT_SIGNALS), dtype=np.float64)
         # Model input rows: row 0 for live ticks, up to `max_batch` rows for replay batches.
         self.max_batch = max_batch
@@ -445,19 +458,20 @@ class Pipeline:
         except Exception as exc:
             self.events.append(Event(t, "monitor_error", {"error": f"{type(exc).__name__}: {exc}"}))
             values, valid, fault = None, False, "input_invalid"
-        sample = self._sample
         if valid and values is not None:
             try:
-                for i, name in enumerate(INPUT_SIGNALS):
-                    sample[i] = values[name]
+                row_values = [float(values[name]) for name in INPUT_SIGNALS]
             except (KeyError, TypeError, ValueError):
                 valid, fault = False, "input_invalid"
         else:
             valid = False
-        window_row = None
         if valid:
+            sample = self._sample
+            sample[:] = row_values
             window = self.features.push(sample)
-            self._update_accel(sample[self._speed_index])
+            speed = row_values[self._speed_index]
+            self._update_accel(speed)
+            window_row = None
             if window is not None:
                 self._windows[row] = window
                 window_row = row
@@ -467,10 +481,10 @@ class Pipeline:
                 True,
                 fault,
                 window_row,
-                float(sample[self._speed_index]),
+                speed,
                 self._accel,
-                float(sample[self._boom_index]),
-                _DIRECTIONS.get(float(sample[self._direction_index]), Direction.NOT_AVAILABLE),
+                row_values[self._boom_index],
+                _DIRECTIONS.get(row_values[self._direction_index], Direction.NOT_AVAILABLE),
                 t < self._bus_fault_until,
             )
         self.reset_inputs()
@@ -509,9 +523,7 @@ class Pipeline:
         """Stage 2: supervisor, strategy and the command for one prepared tick."""
         fault = prepared.fault
         valid = prepared.valid
-        if prepared.window_row is not None and (
-            probabilities is None or not np.isfinite(probabilities).all()
-        ):
+        if prepared.window_row is not None and probabilities is None:
             fault = "model_fault"
             probabilities = self._nan_probabilities  # the supervisor's model-fault path
         input_fault = _FAULT_CODES.get(fault or "", _FAULT_CODES["input_invalid"])
@@ -538,20 +550,22 @@ class Pipeline:
             )
             self._bus_fault_kind = None
 
-        phase = _PHASES[int(supervised.phase)]
+        phase_value = int(supervised.phase)
+        phase = _PHASES[phase_value]
+        label = _LABELS[phase_value]
         confidence = float(supervised.confidence)
         if not math.isfinite(confidence):
             confidence = 0.0
         decision = {
             "t": sample_t,
-            "phase": phase.label,
-            "raw_phase": _PHASES[int(supervised.raw_phase)].label,
+            "phase": label,
+            "raw_phase": _LABELS[int(supervised.raw_phase)],
             "confidence": round(confidence, 4),
             "regen": regen,
             "fault": fault,
         }
         ticks = self.counters.phase_ticks
-        ticks[phase.label] = ticks.get(phase.label, 0) + 1
+        ticks[label] = ticks.get(label, 0) + 1
         power = float(getattr(command, "power_limit_kw", 0.0) or 0.0) if regen else 0.0
         frame = self._encode_command(
             phase,
@@ -575,20 +589,29 @@ class Pipeline:
     def _encode_command(
         self, phase: Phase, confidence: float, regen: bool, power_kw: float, fault_value: int
     ) -> tuple[int, bytes] | None:
-        values = {
-            "Phase": int(phase),
-            "RegenEnable": 1 if regen else 0,
-            "PhaseConfidence": min(100.0, max(0.0, round(confidence * 200.0) / 2.0)),
-            "RegenPowerLimit": min(300.0, max(0.0, round(power_kw, 2))),
-            "FaultCode": fault_value,
-            "RecoveredEnergyCycle": 0,
-        }
-        try:
-            data = self.fast.encode(COMMAND_MESSAGE, values, self._counter)
-        except (ValueError, KeyError) as exc:
-            self.events.append(Event(self._now, "encode_error", {"error": str(exc)}))
-            return None
-        self._counter = e2e.next_counter(self._counter)
+        confidence_pct = min(100.0, max(0.0, round(confidence * 200.0) / 2.0))
+        power = min(300.0, max(0.0, round(power_kw, 2)))
+        # Commands repeat a handful of value sets: remember whole frames (counter included).
+        key = (int(phase), regen, confidence_pct, power, fault_value, self._counter)
+        data = self._command_cache.get(key)
+        if data is None:
+            values = {
+                "Phase": int(phase),
+                "RegenEnable": 1 if regen else 0,
+                "PhaseConfidence": confidence_pct,
+                "RegenPowerLimit": power,
+                "FaultCode": fault_value,
+                "RecoveredEnergyCycle": 0,
+            }
+            try:
+                data = self.fast.encode(COMMAND_MESSAGE, values, self._counter)
+            except (ValueError, KeyError) as exc:
+                self.events.append(Event(self._now, "encode_error", {"error": str(exc)}))
+                return None
+            if len(self._command_cache) >= 8192:
+                self._command_cache.clear()
+            self._command_cache[key] = data
+        self._counter = (self._counter + 1) & 0x0F
         self.counters.frames_out += 1
         return self.command_id, data
 
@@ -611,6 +634,9 @@ class Pipeline:
 
 
 # --------------------------------------------------------------------------- tick grid
+_NO_RESULTS: list[TickResult] = []  # shared, never appended to
+
+
 class TickDriver:
     """Runs a Pipeline's 50 Hz ticks on the frames' own clock; identical for live and replay.
 
@@ -643,6 +669,7 @@ class TickDriver:
         self.max_gap_s = max_gap_s if max_gap_s is not None else pipeline.config.gateway.max_gap_s
         self.recorder = recorder
         self._k: int | None = None  # grid index of the next tick
+        self._last_tick_t = -math.inf
         self.last_frame_t: float | None = None
         self.late_frames = 0
 
@@ -659,34 +686,49 @@ class TickDriver:
         self._k = math.floor(t / self.period + 1e-9) + 1
 
     def frame(
-        self, t: float, can_id: int, data: bytes | bytearray, **flags: bool
+        self,
+        t: float,
+        can_id: int,
+        data: bytes | bytearray,
+        is_extended: bool = True,
+        is_remote: bool = False,
+        is_error: bool = False,
     ) -> list[TickResult]:
         """Apply one frame stamped `t`; returns the results of the ticks that fell due before it."""
-        results: list[TickResult] = []
-        if not math.isfinite(t):
-            self.pipeline.counters.frames_in += 1
-            self.pipeline.counters.reject("bad_timestamp")
-            return results
-        if self._k is None:
+        results = _NO_RESULTS
+        k = self._k
+        if k is None:
+            if not math.isfinite(t):
+                return self._bad_timestamp()
             self.start(t)
-        else:
+        elif not t < k * self.period:  # a tick is due (or t is NaN/inf)
+            if not math.isfinite(t):
+                return self._bad_timestamp()
             results = self.advance(t)
-            last_tick_t = round((self._k - 1) * self.period, 6)
-            if t < last_tick_t - self.BACKWARD_TOLERANCE_S:
+        elif t < self._last_tick_t:  # stamped before a tick that already ran
+            if t < self._last_tick_t - self.BACKWARD_TOLERANCE_S:
                 self.pipeline.events.append(
-                    Event(t, "clock_backwards", {"from": last_tick_t, "to": t})
+                    Event(t, "clock_backwards", {"from": self._last_tick_t, "to": t})
                 )
                 self.pipeline.counters.clock("clock_backwards")
                 self.pipeline.reset_inputs()
                 self.start(t)
-            elif t < last_tick_t:
+            else:
                 self.late_frames += 1
-                t = last_tick_t
+                t = self._last_tick_t
         self.last_frame_t = t
-        self.pipeline.on_frame(t, can_id, data, **flags)
+        self.pipeline.on_frame(
+            t, can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
+        )
         if self.recorder is not None:
+            flags = {"is_extended": is_extended, "is_remote": is_remote, "is_error": is_error}
             self.recorder(t, can_id, bytes(data), flags)
         return results
+
+    def _bad_timestamp(self) -> list[TickResult]:
+        self.pipeline.counters.frames_in += 1
+        self.pipeline.counters.reject("bad_timestamp")
+        return _NO_RESULTS
 
     def advance(self, now: float) -> list[TickResult]:
         """Run every tick due at or before `now`."""
@@ -700,16 +742,23 @@ class TickDriver:
             # Show the gap for max_gap_s as live would, then move the grid to `now`.
             end = first_due + self.max_gap_s
             while self._k * self.period <= end:
-                yield from self._tick(round(self._k * self.period, 6))
+                t = round(self._k * self.period, 6)
+                self._last_tick_t = t
                 self._k += 1
+                yield from self._tick(t)
             self.pipeline.events.append(Event(now, "clock_jump", {"from": first_due, "to": now}))
             self.pipeline.counters.clock("clock_jump")
             self.pipeline.reset_inputs()
             self.start(now)
             return
         while self._k * self.period <= now + 1e-9:
-            yield from self._tick(round(self._k * self.period, 6))
+            t = round(self._k * self.period, 6)
+            self._last_tick_t = t
             self._k += 1
+            if self.batch == 1:
+                yield self.pipeline.tick(t)
+            else:
+                yield from self._tick(t)
 
     def _tick(self, t: float) -> Iterator[TickResult]:
         if self.batch == 1:

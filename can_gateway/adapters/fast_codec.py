@@ -37,11 +37,12 @@ class _MessageLayout:
     signals: tuple[_SignalLayout, ...]  # without Counter and Checksum
     raw_signals: tuple[_SignalLayout, ...]  # all signals, for encoding
     padding: int  # bits no signal uses; cantools (padding=True) sends them as 1
+    crc_start: int  # CRC register after the two PGN bytes (they never change per message)
 
 
 def _layout(codec: Codec, name: str) -> _MessageLayout | None:
     message = codec.message(name)
-    if message.is_multiplexed():
+    if message.is_multiplexed() or message.length != e2e.FRAME_LENGTH:
         return None
     all_signals = []
     for s in message.signals:
@@ -64,9 +65,26 @@ def _layout(codec: Codec, name: str) -> _MessageLayout | None:
     for layout in all_signals:
         used |= layout.mask << layout.start
     padding = ((1 << (8 * message.length)) - 1) & ~used
-    return _MessageLayout(
-        name, message.length, codec.pgn(name), data_signals, tuple(all_signals), padding
-    )
+    pgn = codec.pgn(name)
+    crc = e2e.CRC8_SAE_J1850_INIT
+    for byte in (pgn & 0xFF, (pgn >> 8) & 0xFF):
+        crc = _CRC_TABLE[crc ^ byte]
+    return _MessageLayout(name, message.length, pgn, data_signals, tuple(all_signals), padding, crc)
+
+
+def _crc_table() -> tuple[int, ...]:
+    # The same table e2e.crc8_sae_j1850 uses, rebuilt so the hot loop needs no attribute lookups.
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ e2e.CRC8_SAE_J1850_POLY) if crc & 0x80 else (crc << 1)
+            crc &= 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC_TABLE = _crc_table()
 
 
 class FastCodec:
@@ -105,7 +123,11 @@ class FastCodec:
             return Rejected(RejectReason.REMOTE_FRAME, layout.name)
         if len(data) != layout.length:
             return Rejected(RejectReason.WRONG_LENGTH, layout.name, f"{len(data)} bytes")
-        if not e2e.checksum_ok(pgn, data):
+        table = _CRC_TABLE
+        crc = layout.crc_start
+        for byte in data[:7]:
+            crc = table[crc ^ byte]
+        if crc ^ e2e.CRC8_SAE_J1850_XOROUT != data[7]:
             return Rejected(RejectReason.BAD_CRC, layout.name)
         raw = int.from_bytes(data, "little")
         values: dict[str, float] = {}
