@@ -619,6 +619,10 @@ class CycleDriver:
     def truck_run(self, ctx: CycleContext) -> None:
         """Reverse-out end to the truck, lifting; optional wait; dump; reverse away."""
         p, rng = ctx.profile, self.rng
+        wait_for_truck = rng.random() < p.pause_prob * 0.5
+        if wait_for_truck and rng.random() < 0.6:  # most wait at the turning point, boom at carry
+            self.paused, wait_for_truck = True, False
+            self.stand(rng.uniform(*p.pause_s), _N if rng.random() < p.neutral_prob else None)
         self.shift(ctx, _F)
         self.move(
             ctx,
@@ -640,9 +644,9 @@ class CycleDriver:
             if rng.random() < 0.4:
                 self.shift(ctx, _R)
                 self.move(ctx, -1, rng.uniform(0.2, 0.6), 2.0, next_selector=_F)
-        if rng.random() < p.pause_prob * 0.5:  # waiting for the truck, boom up
+        if wait_for_truck:  # the others wait at the truck with the boom up, not for long
             self.paused = True
-            self.stand(rng.uniform(*p.pause_s), _N if rng.random() < p.neutral_prob else None)
+            self.stand(0.4 * rng.uniform(*p.pause_s), _N if rng.random() < p.neutral_prob else None)
         self.stand(rng.uniform(0.1, 0.5) * ctx.time_factor)
         self.unload(ctx)
         self.shift(ctx, _R)
