@@ -540,7 +540,8 @@ class Pipeline:
             prepared.direction,
             valid,
         )
-        regen = bool(command.enable) and valid
+        # Phase unknown is the safe state: never regenerate in it, whatever the strategy says.
+        regen = bool(command.enable) and valid and int(supervised.phase) != Phase.UNKNOWN
         if prepared.bus_fault:
             regen = False
             fault = fault or "bus_fault"
