@@ -35,6 +35,8 @@ _SITE_WEIGHTS = {"paved": 0.3, "gravel": 0.6, "soft": 0.1}
 
 @dataclass(frozen=True, slots=True)
 class CycleInfo:
+    """One Y cycle: who, where, with what, and its samples [start, end)."""
+
     index: int
     driver: str
     material: str
@@ -52,6 +54,25 @@ class CycleInfo:
 
 @dataclass
 class SimulationResult:
+    """One continuous simulated recording at 50 Hz; every array has one row per sample.
+
+    - t: sample instants t0 + k * 0.02 [s, epoch], the clock of the bus log;
+    - signals: (N, 5) sensor readings in INPUT_SIGNALS order and DBC units
+      (bar, km/h signed, selector 0 N / 1 F / 2 R), lagged, noisy, clipped and
+      quantised exactly as the bus carries them;
+    - phase / phase_clean: labels 0 travel, 1 loading, 2 unloading, after and
+      before label noise (definitions: can_gateway.sim.driver);
+    - cycle, driver: cycle index and index into DRIVER_PROFILES per sample;
+    - cycles_info: one CycleInfo per cycle;
+    - state: noise-free physics (SI units unless the key says otherwise):
+      velocity_mps, accel_mps2, mass_kg, payload_kg, traction_force_n (signed,
+      forward positive), rolling_force_n, heap_force_n, traction_power_w
+      (signed), brake_power_w (>= 0, taken out of the motion by the drive line),
+      drive_pressure_bar, boom_height_m, boom_pressure_bar, boom_lift_power_w
+      (>= 0, hydraulic power into lifting), bucket_angle_deg,
+      bucket_pressure_bar, rolling_resistance, selector.
+    """
+
     t: npt.NDArray[np.float64]
     signals: npt.NDArray[np.float64]
     phase: npt.NDArray[np.int8]
