@@ -398,19 +398,25 @@ class CycleDriver:
     def _n(self, seconds: float) -> int:
         return max(1, round(seconds / DT))
 
-    def stand(self, seconds: float, selector: float | None = None, **channels: float) -> None:
-        self.plan.add(self._n(seconds), velocity=0.0, selector=selector, **channels)  # type: ignore[arg-type]
+    def stand(self, seconds: float, selector: float | None = None) -> None:
+        self.plan.add(self._n(seconds), velocity=0.0, selector=selector)
 
     def shift(self, ctx: CycleContext, to: float) -> None:
-        """Standstill while the driver moves the selector (via neutral sometimes)."""
+        """Standstill at a change of direction while the driver moves the selector.
+
+        Drivers who moved the selector early, while still rolling, stand only briefly;
+        some go through neutral first.
+        """
         p = ctx.profile
-        if self.plan.selector == to and abs(self.plan.velocity) < 0.05:
+        if abs(self.plan.velocity) >= 0.05:  # still moving (a flying shuttle): no standstill
             return
         dwell = p.dwell_s * self._vary(ctx, 2.0)
-        if self.plan.selector != to and self.rng.random() < p.neutral_prob:
+        if self.plan.selector == to:
+            self.stand(0.5 * dwell, to)
+        elif self.rng.random() < p.neutral_prob:
             self.stand(dwell * 0.6, _N)
             self.stand(dwell * 0.4, to)
-        elif abs(self.plan.velocity) < 0.05:
+        else:
             self.stand(dwell, to)
 
     def move(
