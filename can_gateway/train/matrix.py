@@ -324,7 +324,7 @@ def plot_figures(reports_dir: Path, results: list[dict[str, Any]]) -> None:
                 ax = axes[2 * k + j, 0]
                 t, y, p = z[f"{test}.t"], z[f"{test}.y"], z[f"{test}.pred"]
                 span = t < t[0] + 240.0  # the first four minutes
-                t, y, p = t[span], y[span], p[span]
+                t, y, p = t[span] - t[0], y[span], p[span]
                 ax.step(t, y, where="post", color="black", lw=0.8, label="truth")
                 wrong = p != y
                 ax.scatter(
@@ -338,7 +338,7 @@ def plot_figures(reports_dir: Path, results: list[dict[str, Any]]) -> None:
                 ax.set_yticks(range(3), CLASS_NAMES, fontsize=7)
                 ax.set_title(f"{r['name']} on {test}", fontsize=9)
                 ax.legend(fontsize=7, loc="upper right")
-    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 0].set_xlabel("time since the start of the test recording [s]")
     fig.suptitle("Ground truth with mistakes marked at the predicted class (Fig. 7)")
     fig.tight_layout()
     fig.savefig(reports_dir / "fig7_mistakes.png", dpi=90)
