@@ -211,9 +211,10 @@ def test_options_material_site_geometry() -> None:
         for c in wet.cycles_info
     )
     assert all(c.distance_m == 15.0 and c.angle_deg == 50.0 for c in wet.cycles_info)
-    assert min(c.payload_kg for c in wet.cycles_info) > max(
-        c.payload_kg for c in dry.cycles_info
-    )  # denser
+    wet_kg = np.mean([c.payload_kg for c in wet.cycles_info])
+    dry_kg = np.mean([c.payload_kg for c in dry.cycles_info])
+    assert wet_kg > 1.1 * dry_kg  # denser material, same bucket
+    assert 3300 < dry_kg < 4500 and 4000 < wet_kg < 5300  # ~4 t nominal
     far = simulate(6, seed=2, distance_m=30.0, angle_deg=50.0)
     assert far.duration_s > dry.duration_s
 
