@@ -343,7 +343,6 @@ class Pipeline:
             for m in codec.db.messages
             if GATEWAY_NODE in (m.senders or [])
         )
-        self._machine_pgns = frozenset(codec.pgn(name) for name in MACHINE_MESSAGES)
         self._counter = 0
         self._command_cache: dict[tuple[Any, ...], bytes] = {}
         self._sample = np.zeros(len(INPUT_SIGNALS), dtype=np.float64)
@@ -398,12 +397,12 @@ class Pipeline:
                             result.message,
                             f"{result.source_address:#x}",
                         )
-                    elif e2e.pgn_of(can_id) not in self._machine_pgns:
+                    elif result.message not in MACHINE_MESSAGES:
                         # A DBC message that is not an input (another gateway's command): not ours to read.
                         result = Rejected(
                             RejectReason.UNKNOWN_ID, result.message, "not an input message"
                         )
-            verdict = self.monitor.on_frame(t, getattr(result, "message", None), result)
+            verdict = self.monitor.on_frame(t, result.message, result)
         except Exception as exc:  # one odd frame must never take the gateway down
             counters.reject("internal_error")
             self.events.append(Event(t, "frame_error", {"error": f"{type(exc).__name__}: {exc}"}))

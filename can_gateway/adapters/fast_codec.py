@@ -11,7 +11,9 @@ not cover (big-endian or float signals, multiplexing) go to cantools.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from can_gateway.adapters.codec import E2E_SIGNALS, Codec, Decoded, Rejected, RejectReason
 from can_gateway.core import e2e
@@ -87,18 +89,87 @@ def _crc_table() -> tuple[int, ...]:
 _CRC_TABLE = _crc_table()
 
 
+def _compile_decoder(
+    layout: _MessageLayout,
+) -> Callable[[int, bytes | bytearray], Decoded | Rejected]:
+    """Generate a straight-line decoder for one message: CRC unrolled, one block per signal.
+
+    Same arithmetic as cantools (raw * scale + offset on Python ints and floats),
+    with the constants written as exact float literals.
+    """
+    name = layout.name
+    lines = [
+        "def decode(can_id, data):",
+        f"    if len(data) != {layout.length}:",
+        "        return Rejected(WRONG_LENGTH, NAME, f'{len(data)} bytes')",
+        f"    c = T[{layout.crc_start} ^ data[0]]",
+    ]
+    lines += [f"    c = T[c ^ data[{i}]]" for i in range(1, e2e.CHECKSUM_BYTE)]
+    lines += [
+        f"    if c ^ {e2e.CRC8_SAE_J1850_XOROUT} != data[{e2e.CHECKSUM_BYTE}]:",
+        "        return Rejected(BAD_CRC, NAME)",
+        "    raw = int.from_bytes(data, 'little')",
+    ]
+    names = []
+    for i, sig in enumerate(layout.signals):
+        v = f"v{i}"
+        lines.append(f"    {v} = (raw >> {sig.start}) & {sig.mask}")
+        if sig.sign_bit:
+            lines.append(f"    if {v} & {sig.sign_bit}:")
+            lines.append(f"        {v} -= {sig.sign_bit << 1}")
+        lines.append(f"    {v} = {v} * {sig.scale!r} + {sig.offset!r}")
+        checks = []
+        if math.isfinite(sig.minimum):
+            checks.append(f"{v} < {sig.minimum!r}")
+        if math.isfinite(sig.maximum):
+            checks.append(f"{v} > {sig.maximum!r}")
+        if checks:
+            lines.append(f"    if {' or '.join(checks)}:")
+            lines.append(f"        return Rejected(OUT_OF_RANGE, NAME, f'{sig.name}={{{v}}}')")
+        names.append((sig.name, v))
+    values = ", ".join(f"{n!r}: {v}" for n, v in names)
+    lines.append(
+        f"    return Decoded(NAME, {{{values}}}, data[{e2e.COUNTER_BYTE}] & 15, can_id & 255)"
+    )
+    namespace: dict[str, Any] = {
+        "T": _CRC_TABLE,
+        "Rejected": Rejected,
+        "Decoded": Decoded,
+        "NAME": name,
+        "WRONG_LENGTH": RejectReason.WRONG_LENGTH,
+        "BAD_CRC": RejectReason.BAD_CRC,
+        "OUT_OF_RANGE": RejectReason.OUT_OF_RANGE,
+    }
+    exec(
+        compile("\n".join(lines), f"<decoder {name}>", "exec"), namespace
+    )  # generated from the DBC only
+    decoder: Callable[[int, bytes | bytearray], Decoded | Rejected] = namespace["decode"]
+    return decoder
+
+
 class FastCodec:
     """Same contract as `Codec.decode` / `Codec.encode`, precompiled for little-endian integer layouts."""
+
+    ID_CACHE_SIZE = 4096
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
         self._by_pgn: dict[int, _MessageLayout | None] = {}
         self._by_name: dict[str, _MessageLayout | None] = {}
+        self._decoders: dict[
+            int, tuple[str, Callable[[int, bytes | bytearray], Decoded | Rejected]] | None
+        ] = {}
         for message in codec.db.messages:
             layout = _layout(codec, message.name)
             self._by_name[message.name] = layout
             if message.is_extended_frame:
-                self._by_pgn[e2e.pgn_of(message.frame_id)] = layout
+                pgn = e2e.pgn_of(message.frame_id)
+                self._by_pgn[pgn] = layout
+                self._decoders[pgn] = (layout.name, _compile_decoder(layout)) if layout else None
+        # 29-bit id -> decoder; ids of a real bus are few, so this stays small (bounded anyway)
+        self._by_id: dict[
+            int, tuple[str, Callable[[int, bytes | bytearray], Decoded | Rejected]] | None
+        ] = {}
 
     def decode(
         self,
@@ -109,37 +180,20 @@ class FastCodec:
         is_remote: bool = False,
         is_error: bool = False,
     ) -> Decoded | Rejected:
-        if is_error or not is_extended:
-            return self.codec.decode(
-                can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
-            )
-        pgn = e2e.pgn_of(can_id)
-        layout = self._by_pgn.get(pgn)
-        if layout is None:  # unknown id, or a layout only cantools handles
+        try:
+            entry = self._by_id[can_id]
+        except KeyError:
+            entry = self._decoders.get(e2e.pgn_of(can_id))
+            if len(self._by_id) < self.ID_CACHE_SIZE:
+                self._by_id[can_id] = entry
+        if entry is None or is_error or not is_extended:
+            # unknown id, error or standard frame, or a layout only cantools handles
             return self.codec.decode(
                 can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
             )
         if is_remote:
-            return Rejected(RejectReason.REMOTE_FRAME, layout.name)
-        if len(data) != layout.length:
-            return Rejected(RejectReason.WRONG_LENGTH, layout.name, f"{len(data)} bytes")
-        table = _CRC_TABLE
-        crc = layout.crc_start
-        for byte in data[:7]:
-            crc = table[crc ^ byte]
-        if crc ^ e2e.CRC8_SAE_J1850_XOROUT != data[7]:
-            return Rejected(RejectReason.BAD_CRC, layout.name)
-        raw = int.from_bytes(data, "little")
-        values: dict[str, float] = {}
-        for s in layout.signals:
-            v = (raw >> s.start) & s.mask
-            if s.sign_bit and v & s.sign_bit:
-                v -= s.sign_bit << 1
-            value = v * s.scale + s.offset
-            if value < s.minimum or value > s.maximum:
-                return Rejected(RejectReason.OUT_OF_RANGE, layout.name, f"{s.name}={value}")
-            values[s.name] = value
-        return Decoded(layout.name, values, data[e2e.COUNTER_BYTE] & 0x0F, can_id & 0xFF)
+            return Rejected(RejectReason.REMOTE_FRAME, entry[0])
+        return entry[1](can_id, data)
 
     def encode(self, name: str, values: dict[str, float], counter: int) -> bytes:
         """Physical values -> 8 bytes with counter and CRC; raises ValueError outside the DBC ranges."""
