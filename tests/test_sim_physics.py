@@ -126,11 +126,13 @@ def test_drive_pressure_sign_follows_the_power_flow(run: SimulationResult) -> No
     # reversing and accelerating is motoring too (the contract's sign is the power flow's)
     reverse_accel = motoring & (s["velocity_mps"] < -0.5)
     assert reverse_accel.sum() > 100 and np.all(dp_true[reverse_accel] > 0)
-    # penetration into the heap: far higher than travel
+    # penetration into the heap: far higher than travel (on firm ground; soft ground
+    # needs a lot of traction just to roll)
+    firm = s["rolling_resistance"] < 0.1
     loading = (run.phase_clean == Phase.LOADING) & (s["heap_force_n"] > 0)
-    assert np.median(dp[loading]) > 2.5 * np.percentile(
-        np.abs(dp[run.phase_clean == Phase.TRAVEL]), 75
-    )
+    travel = run.phase_clean == Phase.TRAVEL
+    assert np.median(dp[loading & firm]) > 2.5 * np.percentile(np.abs(dp[travel & firm]), 75)
+    assert np.median(dp[loading]) > 1.3 * np.percentile(np.abs(dp[travel]), 90)
 
 
 def test_drive_pressure_from_torque_with_the_efficiencies(run: SimulationResult) -> None:
