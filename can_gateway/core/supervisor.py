@@ -310,10 +310,15 @@ class PhaseSupervisor:
             probs = np.asarray(probabilities, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
             return None, False
-        if probs.shape != (len(KNOWN_PHASES),) or not np.all(np.isfinite(probs)):
+        if probs.shape != (len(KNOWN_PHASES),):
             return None, False
+        # Three Python floats: far cheaper to check than numpy reductions, once per sample.
+        values = probs.tolist()
         tol = self.config.probability_sum_tolerance
-        if np.any(probs < -tol) or np.any(probs > 1.0 + tol) or abs(probs.sum() - 1.0) > tol:
+        for v in values:
+            if not (math.isfinite(v) and -tol <= v <= 1.0 + tol):
+                return None, False
+        if abs(values[0] + values[1] + values[2] - 1.0) > tol:
             return None, False
         return probs, True
 
