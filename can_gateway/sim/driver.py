@@ -573,7 +573,7 @@ class CycleDriver:
             current = target
             if j < portions - 1:
                 angles.append(np.full(self._n(rng.uniform(0.1, 0.3)), current))
-        hold = np.full(self._n(rng.uniform(0.1, 0.4)), current)
+        hold = np.full(self._n(rng.uniform(0.05, 0.3)), current)
         if (
             wet and rng.random() < 0.5
         ) or rng.random() < p.hesitate_prob:  # shake the sticky rest out
