@@ -386,9 +386,13 @@ class GatewayService:
         interval = notify.watchdog_interval() if notify is not None else None
         interval = interval or 0.5  # no systemd watchdog: still call a custom on_progress
         stall_s = self.settings.gateway.stall_s
+        pings = 0
         while True:
             if time.monotonic() - self.last_progress < stall_s:
                 self.on_progress()
+                pings += 1
+                if notify is not None and pings % 4 == 1:
+                    notify.status(self.status_line())  # `systemctl status` shows it
             await asyncio.sleep(interval)
 
     def status_line(self) -> str:
