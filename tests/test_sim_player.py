@@ -86,3 +86,21 @@ def test_endless_cycles_have_a_continuous_clock() -> None:
 def test_rejects_bad_speed(buses) -> None:
     with pytest.raises(ValueError):
         MachinePlayer(buses[0], simulate(1, seed=1), speed=0)
+
+
+def test_frame_hook_drops_and_corrupts(buses) -> None:
+    tx, rx = buses
+    clip = simulate(1, seed=2).slice(0, 50)
+
+    def hook(can_id: int, data: bytes) -> bytes | None:
+        if can_id == 0x0CFF1103:
+            return None  # the drive ECU is silent
+        return data[:7] + bytes([data[7] ^ 0x01])  # hydraulics with a broken CRC
+
+    with MachinePlayer(tx, clip, speed=20.0, frame_hook=hook) as player:
+        assert player.wait(5.0)
+    assert player.frames_sent == 50 and player.frames_dropped == 50
+    codec = Codec()
+    results = [codec.decode(m.arbitration_id, m.data) for m in drain(rx)]
+    assert len(results) == 50
+    assert all(not isinstance(r, Decoded) and r.reason.value == "bad_crc" for r in results)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from can_gateway.core.signals import SAMPLE_PERIOD_S
@@ -38,8 +38,15 @@ def endless_cycles(
         k += 1
 
 
+FrameHook = Callable[[int, bytes], "bytes | None"]
+
+
 class MachinePlayer:
-    """Plays simulated machine frames onto `bus`; `with MachinePlayer(bus, result): ...`."""
+    """Plays simulated machine frames onto `bus`; `with MachinePlayer(bus, result): ...`.
+
+    `frame_hook(can_id, data)` may replace a frame's bytes or return None to drop it
+    (fault injection in tests: lost frames, corrupted CRC, frozen counters).
+    """
 
     def __init__(
         self,
@@ -49,6 +56,7 @@ class MachinePlayer:
         speed: float = 1.0,
         loop: bool = False,
         channel: str | None = None,
+        frame_hook: FrameHook | None = None,
     ) -> None:
         if speed <= 0:
             raise ValueError(f"speed must be > 0, got {speed}")
@@ -59,6 +67,8 @@ class MachinePlayer:
         self.speed = speed
         self.loop = loop
         self.channel = channel
+        self.frame_hook = frame_hook
+        self.frames_dropped = 0
         self.codec = Codec()
         self.frames_sent = 0
         self.samples_sent = 0
@@ -127,7 +137,13 @@ class MachinePlayer:
                         return
                     if self._stop.is_set():
                         return
-                    for _, can_id, data in batch:
+                    for _, can_id, encoded in batch:
+                        data = (
+                            encoded if self.frame_hook is None else self.frame_hook(can_id, encoded)
+                        )
+                        if data is None:
+                            self.frames_dropped += 1
+                            continue
                         msg = can.Message(
                             timestamp=time.time(),
                             arbitration_id=can_id,
