@@ -8,6 +8,7 @@ path of a long replay). A test holds the fast reader to can.LogReader.
 
 from __future__ import annotations
 
+import binascii
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, NamedTuple
@@ -45,21 +46,22 @@ def read_frames(path: str | Path, progress: list[int] | None = None) -> Iterator
 
 
 def _read_candump(path: Path, progress: list[int] | None) -> Iterator[Frame]:
+    unhex = binascii.unhexlify
+    make = Frame._make
     with path.open("rb") as f:
         for lineno, raw in enumerate(f, 1):
             if progress is not None:
                 progress[0] += len(raw)
-            line = raw.strip()
-            if not line or line.startswith(b"#"):
-                continue
             try:
-                stamp, _channel, frame = line.split()[:3]
+                stamp, _channel, frame = raw.split(None, 3)[:3]
                 ident, _, payload = frame.partition(b"#")
                 can_id = int(ident, 16)
                 t = float(stamp[1:-1])
             except ValueError:
+                if not raw.strip() or raw.lstrip().startswith(b"#"):
+                    continue  # blank line or comment
                 raise LogFormatError(
-                    f"{path}:{lineno}: not a candump -L line: {line[:60]!r}"
+                    f"{path}:{lineno}: not a candump -L line: {raw.strip()[:60]!r}"
                 ) from None
             is_remote = False
             if payload[:1] == b"#":  # CAN FD: '##<flags><data>'
@@ -68,11 +70,19 @@ def _read_candump(path: Path, progress: list[int] | None) -> Iterator[Frame]:
                 is_remote = True
                 payload = b""
             try:
-                data = bytes.fromhex(payload.decode("ascii"))
-            except ValueError:
+                data = unhex(payload)
+            except (ValueError, binascii.Error):
                 raise LogFormatError(f"{path}:{lineno}: bad data field {payload[:40]!r}") from None
-            is_error = bool(can_id & CAN_ERR_FLAG)
-            yield Frame(t, can_id & CAN_EFF_MASK, data, len(ident) > 3, is_remote, is_error)
+            yield make(
+                (
+                    t,
+                    can_id & CAN_EFF_MASK,
+                    data,
+                    len(ident) > 3,
+                    is_remote,
+                    bool(can_id & CAN_ERR_FLAG),
+                )
+            )
 
 
 def _read_python_can(path: Path) -> Iterator[Frame]:
