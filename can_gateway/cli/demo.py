@@ -203,7 +203,7 @@ def print_summary(
         file=stream,
     )
     sequence = " -> ".join(view.sequence[:40]) + (" -> ..." if len(view.sequence) > 40 else "")
-    print(f"phases seen ({len(view.sequence)} changes): {sequence}", file=stream)
+    print(f"phases seen ({max(len(view.sequence) - 1, 0)} changes): {sequence}", file=stream)
     matched = correct = matched_valid = correct_valid = 0
     seen_valid = False
     for t, phase in view.decisions:
