@@ -289,8 +289,10 @@ class Fuzzer:
             self._report("loading <-> unloading", index, repr(out))
         self.previous_phase = out.phase
 
-    def run(self, frames: int, progress: bool) -> float:
+    def run(self, frames: int, progress: bool) -> tuple[float, float]:
+        """(wall seconds, CPU seconds)"""
         start = time.perf_counter()
+        cpu0 = time.process_time()
         for index in range(frames):
             try:
                 self.one(index)
@@ -300,7 +302,7 @@ class Fuzzer:
             if progress and index and index % 100_000 == 0:
                 rate = index / (time.perf_counter() - start)
                 print(f"  {index:>9,} frames, {rate:,.0f} frames/s", file=sys.stderr)
-        return time.perf_counter() - start
+        return time.perf_counter() - start, time.process_time() - cpu0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -311,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     fuzzer = Fuzzer(args.seed)
-    elapsed = fuzzer.run(args.frames, not args.quiet)
+    elapsed, cpu = fuzzer.run(args.frames, not args.quiet)
     counts = fuzzer.monitor.counters()
     verdicts = {
         k.removeprefix("verdict."): v for k, v in counts.items() if k.startswith("verdict.")
@@ -326,7 +328,8 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     print(
-        f"fuzz: {args.frames:,} frames, seed {args.seed}, {elapsed:.1f} s, {args.frames / elapsed:,.0f} frames/s"
+        f"fuzz: {args.frames:,} frames, seed {args.seed}, {elapsed:.1f} s wall, {cpu:.1f} s CPU: "
+        f"{args.frames / elapsed:,.0f} frames/s wall, {args.frames / cpu:,.0f} frames/s of CPU"
     )
     print(f"decoders: cantools{' + fast (compared)' if fuzzer.fast else ''}")
     print("frame kinds: " + ", ".join(f"{k} {v:,}" for k, v in fuzzer.kind_counts.most_common()))

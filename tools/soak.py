@@ -182,9 +182,9 @@ def main(argv: list[str] | None = None) -> int:
 
         gc.collect()
         rss_start = rss_mb()
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         stats = replay_frames(pipeline, stream, on_decision=on_decision, on_command=sent)
-        wall = time.perf_counter() - wall0
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     gc.collect()
     rss_end = rss_mb()
 
@@ -195,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     growth = rss_end - warm
     decisions = sum(phases.values())
     print(
-        f"soak: {machine_s / 3600:.2f} h of machine time in {wall:.1f} s ({machine_s / wall:,.0f}x real time)"
+        f"soak: {machine_s / 3600:.2f} h of machine time in {wall:.1f} s wall "
+        f"({machine_s / wall:,.0f}x real time), {cpu:.1f} s CPU (simulator included)"
     )
     print(
         f"frames in: {stream.frames:,} ({stream.frames / wall:,.0f}/s), injected faults: {dict(stream.faults)}"
