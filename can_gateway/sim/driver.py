@@ -511,7 +511,7 @@ class CycleDriver:
         slot = (window_end - window_start) / strokes
         angle0, angle1 = plan.angle, plan.angle + (44.0 - plan.angle) * fill + rng.normal(0, 2.0)
         angles = np.full(n, angle0)
-        bucket_dig = 6e-4 * push  # the heap's reaction on the cutting edge
+        bucket_dig = np.zeros(n)
         boom_dig = np.zeros(n)
         breakout = p.breakout_bar * (1.15 if wet else 1.0) * self._vary(ctx)
         for j in range(strokes):
@@ -534,6 +534,7 @@ class CycleDriver:
         push[-release:] *= 1.0 - 0.85 * ease(release)
         velocity[-release:] *= 1.0 - ease(release)
         velocity[-1] = 0.0
+        bucket_dig += 6e-4 * push  # the heap's reaction to the push on the cutting edge
         progress = (angles - angle0) / max(angle1 - angle0, 1e-6)
         penetration = 1.0 - np.exp(-t / 0.8)
         fill_shape = 0.25 * penetration + 0.75 * np.clip(progress, 0.0, 1.0)
