@@ -17,9 +17,11 @@ Two tables drive it (h11 style, states are explicit enum values):
 Rules, in the order `step` applies them:
 
 1. Time going backwards or not finite, inputs invalid, or probabilities that
-   are missing (after the first window), non-finite, negative, of the wrong
-   shape or not summing to ~1: UNKNOWN at once, with the fault's code. Leaving
-   UNKNOWN then needs `recovery_samples` consecutive good samples.
+   are non-finite, negative, of the wrong shape or not summing to ~1: UNKNOWN
+   at once, with the fault's code (missing probabilities too, except while
+   starting or recovering, when the pipeline's window is still filling: those
+   samples neither count towards recovery nor break it). Leaving UNKNOWN then
+   needs `recovery_samples` consecutive good samples.
 2. A phase other than the current one becomes a candidate only while it is the
    arg-max with probability >= `enter_confidence`; it is accepted after
    `debounce_samples` consecutive such samples (removes 1..debounce-1 sample
@@ -269,6 +271,7 @@ class PhaseSupervisor:
             self._reset_candidate()
         elif probs is None:  # window (re)filling while starting or recovering
             event = Event.NO_WINDOW
+            self._reset_candidate()  # the debounce needs consecutive confident samples
         else:
             self._good_samples += 1
             self._track_candidate(probs, raw_phase)

@@ -1,0 +1,264 @@
+"""Regeneration strategy: when the drive may regenerate, and with how much power.
+
+What belongs here: the decision RegenEnable on/off and the requested power
+limit for one 50 Hz sample, from the supervised phase and the vehicle state.
+Pure: no I/O, no clock (time is the `t` argument). The energy physics live in
+`core.energy`; this first version estimates the power itself (see
+`kinetic_power_limit_kw`) and accepts a better estimator as a plug-in.
+
+RegenEnable is on only while all of these hold (checked in this order; the
+first that fails is the command's `reason`):
+
+    inputs valid, time finite and not going back   -> else inputs_invalid / time_fault
+    phase known, unchanged this sample, TRAVEL      -> else phase_unknown / phase_changed / not_travel
+    the last non-travel phase was LOADING           -> else not_after_loading (UNKNOWN breaks it)
+    supervisor reports no fault, confidence >= min  -> else phase_fault / low_confidence
+    not reversing, selector FORWARD, speed > min    -> else reversing / not_forward / standing
+    loaded bucket (boom pressure >= threshold)      -> else bucket_empty
+    decelerating (accel <= -decel threshold)        -> else not_decelerating
+
+The failures above bucket_empty are safety reasons: RegenEnable goes off at once.
+The last two are comfort reasons (they chatter with noise near their
+thresholds): RegenEnable follows them only if the previous toggle is at least
+`min_toggle_interval_s` old. Switching on always needs that interval too, so
+RegenEnable toggles at most once per interval, except for a safety off.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Final
+
+from can_gateway.core.signals import Direction, Phase
+from can_gateway.core.supervisor import SupervisedPhase
+
+KMH_PER_MPS: Final = 3.6
+LOADED_MASS_KG: Final = 14_000.0  # the paper's machine, 10 t, with 4 t of material
+# Wheel -> mechanical 0.98 -> motor working as a pump 0.8 -> pump working as a motor 0.8.
+REGEN_CHAIN_EFFICIENCY: Final = 0.98 * 0.8 * 0.8
+
+
+class RegenReason(StrEnum):
+    """Why the command is what it is; the value is the `reason` string."""
+
+    REGENERATING = "regenerating"
+    HELD_ON = "held_on"  # a comfort reason says off, but the last toggle is too recent
+    HELD_OFF = "held_off"  # all conditions hold, but the last toggle is too recent
+    INPUTS_INVALID = "inputs_invalid"
+    TIME_FAULT = "time_fault"
+    PHASE_UNKNOWN = "phase_unknown"
+    PHASE_CHANGED = "phase_changed"
+    NOT_TRAVEL = "not_travel"
+    NOT_AFTER_LOADING = "not_after_loading"
+    PHASE_FAULT = "phase_fault"
+    LOW_CONFIDENCE = "low_confidence"
+    REVERSING = "reversing"
+    NOT_FORWARD = "not_forward"
+    STANDING = "standing"
+    BUCKET_EMPTY = "bucket_empty"
+    NOT_DECELERATING = "not_decelerating"
+
+
+# Off for these only when the toggle limit allows it; every other off is immediate.
+COMFORT_REASONS: Final = frozenset({RegenReason.BUCKET_EMPTY, RegenReason.NOT_DECELERATING})
+SAFETY_REASONS: Final = (
+    frozenset(RegenReason)
+    - COMFORT_REASONS
+    - {
+        RegenReason.REGENERATING,
+        RegenReason.HELD_ON,
+        RegenReason.HELD_OFF,
+    }
+)
+
+
+@dataclass(frozen=True)
+class StrategyConfig:
+    """Thresholds of the first strategy (boom pressures from the simulator: loaded travel
+    >= 110 bar, empty <= 45 bar at the 1st/95th percentiles)."""
+
+    min_speed_kmh: float = 2.0  # at or below: standing, no regeneration
+    decel_threshold_mps2: float = 0.3  # decelerating when accel <= -this
+    min_confidence: float = 0.7
+    min_toggle_interval_s: float = 0.5  # least time between RegenEnable toggles (safety off exempt)
+    loaded_boom_dp_bar: float = 80.0
+    max_regen_power_kw: float = 80.0  # the boom pump's rating (core.energy.MachineParams)
+    loaded_mass_kg: float = LOADED_MASS_KG
+    chain_efficiency: float = REGEN_CHAIN_EFFICIENCY
+
+    def __post_init__(self) -> None:
+        checks = {
+            "min_speed_kmh": self.min_speed_kmh >= 0,
+            "decel_threshold_mps2": self.decel_threshold_mps2 >= 0,
+            "min_confidence": 0 <= self.min_confidence <= 1,
+            "min_toggle_interval_s": self.min_toggle_interval_s >= 0,
+            "max_regen_power_kw": self.max_regen_power_kw >= 0,
+            "loaded_mass_kg": self.loaded_mass_kg > 0,
+            "chain_efficiency": 0 <= self.chain_efficiency <= 1,
+        }
+        for name, ok in checks.items():
+            if not (ok and math.isfinite(getattr(self, name))):
+                raise ValueError(f"StrategyConfig: {name}={getattr(self, name)!r} is out of range")
+        if not math.isfinite(self.loaded_boom_dp_bar):
+            raise ValueError("StrategyConfig: loaded_boom_dp_bar must be finite")
+
+
+@dataclass(frozen=True, slots=True)
+class RegenCommand:
+    enable: bool
+    power_limit_kw: float  # 0 when not enabled
+    reason: str  # a RegenReason value
+
+
+# (speed_kmh, accel_mps2) -> requested regeneration power in kW; clipped by the strategy.
+PowerEstimator = Callable[[float, float], float]
+
+
+def kinetic_power_limit_kw(
+    speed_kmh: float,
+    accel_mps2: float,
+    mass_kg: float = LOADED_MASS_KG,
+    chain_efficiency: float = REGEN_CHAIN_EFFICIENCY,
+) -> float:
+    """Rate at which the deceleration removes kinetic energy, times the regeneration chain.
+
+    P = eta * m * v * (-a) for a < 0, else 0. Rolling resistance and what the lift
+    can absorb are left to the energy model (a refinement, not a safety matter).
+    """
+    speed_mps = abs(speed_kmh) / KMH_PER_MPS
+    deceleration = max(0.0, -accel_mps2)
+    return chain_efficiency * mass_kg * speed_mps * deceleration / 1000.0
+
+
+class RegenStrategy:
+    """RegenEnable and power limit per sample; remembers the cycle and the last toggle."""
+
+    def __init__(
+        self,
+        config: StrategyConfig | None = None,
+        power_estimator: PowerEstimator | None = None,
+    ) -> None:
+        self.config = config if config is not None else StrategyConfig()
+        cfg = self.config
+        self._estimate: PowerEstimator = power_estimator or (
+            lambda v, a: kinetic_power_limit_kw(v, a, cfg.loaded_mass_kg, cfg.chain_efficiency)
+        )
+        self.reset()
+
+    def reset(self) -> None:
+        self.enabled = False
+        self._last_t: float | None = None
+        self._last_toggle_t: float | None = None  # None: no toggle yet, switching on is free
+        self._restart_toggle_clock = False  # after a time fault: the next good t starts it
+        self._last_work_phase: Phase | None = None  # last non-travel phase (UNKNOWN included)
+
+    def step(
+        self,
+        t: float,
+        phase: SupervisedPhase,
+        speed_kmh: float,
+        accel_mps2: float,
+        boom_dp_bar: float,
+        direction: int,
+        inputs_valid: bool,
+    ) -> RegenCommand:
+        reason = self._blocking_reason(
+            t, phase, speed_kmh, accel_mps2, boom_dp_bar, direction, inputs_valid
+        )
+        if reason == RegenReason.TIME_FAULT:
+            # Off at once; accept the new clock, and the toggle interval restarts on it.
+            self.enabled = False
+            self._restart_toggle_clock = True
+            if _finite(t):
+                self._last_t = t
+            return RegenCommand(False, 0.0, reason)
+        self._last_t = t
+        if self._restart_toggle_clock:
+            self._last_toggle_t = t
+            self._restart_toggle_clock = False
+
+        may_toggle = (
+            self._last_toggle_t is None
+            or t - self._last_toggle_t >= self.config.min_toggle_interval_s
+        )
+        if reason is None:
+            if self.enabled or may_toggle:
+                self._set(True, t)
+                power = self._power_kw(speed_kmh, accel_mps2)
+                return RegenCommand(True, power, RegenReason.REGENERATING)
+            return RegenCommand(False, 0.0, RegenReason.HELD_OFF)
+        if reason in COMFORT_REASONS and self.enabled and not may_toggle:
+            return RegenCommand(True, self._power_kw(speed_kmh, accel_mps2), RegenReason.HELD_ON)
+        self._set(False, t)
+        return RegenCommand(False, 0.0, reason)
+
+    # -- helpers -------------------------------------------------------------
+
+    def _blocking_reason(
+        self,
+        t: float,
+        phase: SupervisedPhase,
+        speed_kmh: float,
+        accel_mps2: float,
+        boom_dp_bar: float,
+        direction: int,
+        inputs_valid: bool,
+    ) -> RegenReason | None:
+        """The first condition that forbids regeneration now, or None."""
+        cfg = self.config
+        if not _finite(t) or (self._last_t is not None and t < self._last_t):
+            return RegenReason.TIME_FAULT
+        current = phase.phase
+        if current != Phase.TRAVEL:
+            self._last_work_phase = current
+        numbers = (speed_kmh, accel_mps2, boom_dp_bar, phase.confidence)
+        if not inputs_valid or not all(_finite(x) for x in numbers):
+            return RegenReason.INPUTS_INVALID
+        if current == Phase.UNKNOWN:
+            return RegenReason.PHASE_UNKNOWN
+        if phase.changed:
+            return RegenReason.PHASE_CHANGED
+        if current != Phase.TRAVEL:
+            return RegenReason.NOT_TRAVEL
+        if self._last_work_phase != Phase.LOADING:
+            return RegenReason.NOT_AFTER_LOADING
+        if phase.fault is not None:
+            return RegenReason.PHASE_FAULT
+        if phase.confidence < cfg.min_confidence:
+            return RegenReason.LOW_CONFIDENCE
+        if direction == Direction.REVERSE or speed_kmh < 0:
+            return RegenReason.REVERSING
+        if direction != Direction.FORWARD:
+            return RegenReason.NOT_FORWARD
+        if speed_kmh <= cfg.min_speed_kmh:
+            return RegenReason.STANDING
+        if boom_dp_bar < cfg.loaded_boom_dp_bar:
+            return RegenReason.BUCKET_EMPTY
+        if accel_mps2 > -cfg.decel_threshold_mps2:
+            return RegenReason.NOT_DECELERATING
+        return None
+
+    def _set(self, enable: bool, t: float) -> None:
+        if enable == self.enabled:
+            return
+        self.enabled = enable
+        self._last_toggle_t = t
+
+    def _power_kw(self, speed_kmh: float, accel_mps2: float) -> float:
+        try:
+            power = float(self._estimate(speed_kmh, accel_mps2))
+        except (ArithmeticError, ValueError):
+            return 0.0
+        if not math.isfinite(power):
+            return 0.0
+        return min(max(power, 0.0), self.config.max_regen_power_kw)
+
+
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except TypeError:
+        return False

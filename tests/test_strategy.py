@@ -1,0 +1,271 @@
+"""Example tests of the regeneration strategy: scripted cycles, no bus, no clock."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from can_gateway.core.signals import SAMPLE_PERIOD_S, Direction, Phase
+from can_gateway.core.strategy import (
+    COMFORT_REASONS,
+    REGEN_CHAIN_EFFICIENCY,
+    SAFETY_REASONS,
+    PowerEstimator,
+    RegenCommand,
+    RegenReason,
+    RegenStrategy,
+    StrategyConfig,
+    kinetic_power_limit_kw,
+)
+from can_gateway.core.supervisor import FaultCode, SupervisedPhase
+
+DT = SAMPLE_PERIOD_S
+T, L, U, X = Phase.TRAVEL, Phase.LOADING, Phase.UNLOADING, Phase.UNKNOWN
+FWD, REV, NEU = Direction.FORWARD, Direction.REVERSE, Direction.NEUTRAL
+
+# A loaded machine braking towards the truck: every condition for regeneration holds.
+BRAKING = {"speed_kmh": 10.0, "accel_mps2": -1.0, "boom_dp_bar": 150.0, "direction": FWD}
+
+
+class Drive:
+    """Feeds a strategy sample by sample, with `changed` derived from the phase sequence."""
+
+    def __init__(self, strategy: RegenStrategy | None = None) -> None:
+        self.strategy = strategy or RegenStrategy()
+        self.t = 0.0
+        self.phase = X
+
+    def step(
+        self,
+        phase: Phase = T,
+        confidence: float = 0.95,
+        fault: FaultCode | None = None,
+        inputs_valid: bool = True,
+        dt: float = DT,
+        **vehicle: float,
+    ) -> RegenCommand:
+        values = {**BRAKING, **vehicle}
+        sup = SupervisedPhase(
+            t=self.t,
+            phase=phase,
+            raw_phase=phase,
+            confidence=confidence if phase != X else 0.0,
+            fault=fault if phase != X or fault is not None else FaultCode.LOW_CONFIDENCE,
+            changed=phase != self.phase,
+        )
+        self.phase = phase
+        cmd = self.strategy.step(
+            self.t,
+            sup,
+            values["speed_kmh"],
+            values["accel_mps2"],
+            values["boom_dp_bar"],
+            int(values["direction"]),
+            inputs_valid,
+        )
+        self.t += dt
+        return cmd
+
+    def steps(self, n: int, **kwargs: object) -> list[RegenCommand]:
+        return [self.step(**kwargs) for _ in range(n)]  # type: ignore[arg-type]
+
+
+def after_loading() -> Drive:
+    """Loading for 2 s, then the first travel sample (phase changed: off)."""
+    d = Drive()
+    d.steps(100, phase=L, speed_kmh=0.0)
+    cmd = d.step(phase=T)
+    assert (cmd.enable, cmd.reason) == (False, RegenReason.PHASE_CHANGED)
+    return d
+
+
+def regenerating() -> Drive:
+    d = after_loading()
+    cmd = d.step()
+    assert cmd.enable and cmd.reason == RegenReason.REGENERATING
+    return d
+
+
+def test_regenerates_braking_forward_after_loading_with_a_loaded_bucket() -> None:
+    d = after_loading()
+    cmds = d.steps(50)
+    assert all(c.enable and c.reason == "regenerating" for c in cmds)
+    # P = 0.8 * 0.8 * 0.98 * 14 t * (10 / 3.6) m/s * 1 m/s^2
+    expected_kw = 0.6272 * 14_000 * (10 / 3.6) * 1.0 / 1000
+    assert cmds[0].power_limit_kw == pytest.approx(expected_kw)
+    assert expected_kw == pytest.approx(24.39, abs=0.01)
+
+
+def test_power_limit_is_clipped_and_zero_when_off() -> None:
+    d = regenerating()
+    cmd = d.step(speed_kmh=30.0, accel_mps2=-5.0)  # 0.627 * 14 t * 8.3 * 5 = 366 kW
+    assert cmd.enable and cmd.power_limit_kw == StrategyConfig().max_regen_power_kw
+    cmd = d.step(speed_kmh=-4.0)
+    assert not cmd.enable and cmd.power_limit_kw == 0.0
+    assert kinetic_power_limit_kw(10.0, 0.5) == 0.0  # accelerating: nothing to recover
+    assert pytest.approx(0.6272) == REGEN_CHAIN_EFFICIENCY
+
+
+def test_no_regeneration_after_unloading_or_a_broken_cycle() -> None:
+    d = Drive()
+    d.steps(100, phase=U, speed_kmh=0.0)
+    cmds = d.steps(50, phase=T)
+    assert not any(c.enable for c in cmds)
+    assert cmds[-1].reason == RegenReason.NOT_AFTER_LOADING
+    # Loading -> UNKNOWN -> travel: the cycle is no longer known to be loaded.
+    d = Drive()
+    d.steps(100, phase=L, speed_kmh=0.0)
+    d.steps(10, phase=X)
+    cmds = d.steps(50, phase=T)
+    assert not any(c.enable for c in cmds)
+    assert cmds[-1].reason == RegenReason.NOT_AFTER_LOADING
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "reason"),
+    [
+        ({"inputs_valid": False}, RegenReason.INPUTS_INVALID),
+        ({"speed_kmh": math.nan}, RegenReason.INPUTS_INVALID),
+        ({"accel_mps2": math.inf}, RegenReason.INPUTS_INVALID),
+        ({"boom_dp_bar": math.nan}, RegenReason.INPUTS_INVALID),
+        ({"phase": X}, RegenReason.PHASE_UNKNOWN),
+        ({"phase": L}, RegenReason.PHASE_CHANGED),
+        ({"fault": FaultCode.LOW_CONFIDENCE}, RegenReason.PHASE_FAULT),
+        ({"confidence": 0.5}, RegenReason.LOW_CONFIDENCE),
+        ({"direction": REV}, RegenReason.REVERSING),
+        ({"speed_kmh": -3.0}, RegenReason.REVERSING),
+        ({"direction": NEU}, RegenReason.NOT_FORWARD),
+        ({"direction": Direction.NOT_AVAILABLE}, RegenReason.NOT_FORWARD),
+        ({"speed_kmh": 2.0}, RegenReason.STANDING),
+        ({"speed_kmh": 0.0}, RegenReason.STANDING),
+    ],
+)
+def test_safety_off_is_immediate_even_right_after_switching_on(
+    kwargs: dict[str, object], reason: RegenReason
+) -> None:
+    d = regenerating()  # switched on one sample ago: well inside the toggle interval
+    cmd = d.step(**kwargs)  # type: ignore[arg-type]
+    assert (cmd.enable, cmd.power_limit_kw, cmd.reason) == (False, 0.0, reason)
+    assert reason in SAFETY_REASONS
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "reason"),
+    [
+        ({"accel_mps2": 0.2}, RegenReason.NOT_DECELERATING),
+        ({"accel_mps2": -0.29}, RegenReason.NOT_DECELERATING),
+        ({"boom_dp_bar": 40.0}, RegenReason.BUCKET_EMPTY),
+    ],
+)
+def test_comfort_off_waits_for_the_toggle_interval(
+    kwargs: dict[str, object], reason: RegenReason
+) -> None:
+    cfg = StrategyConfig()
+    d = regenerating()
+    on_t = d.t - DT
+    cmds = d.steps(60, **kwargs)
+    held = [c for c in cmds if c.enable]
+    assert all(c.reason == RegenReason.HELD_ON for c in held)
+    off = cmds[len(held)]
+    assert (off.enable, off.reason) == (False, reason) and reason in COMFORT_REASONS
+    # Held for exactly the interval: off on the first sample at least min_toggle_interval_s later.
+    off_t = on_t + (len(held) + 1) * DT
+    assert off_t - on_t >= cfg.min_toggle_interval_s - 1e-9
+    assert off_t - on_t < cfg.min_toggle_interval_s + DT
+    assert not any(c.enable for c in cmds[len(held) :])
+
+
+def test_switching_back_on_waits_for_the_toggle_interval() -> None:
+    cfg = StrategyConfig()
+    d = regenerating()
+    while d.step(accel_mps2=0.0).enable:  # held on, then off after the interval
+        pass
+    off_t = d.t - DT
+    cmds = d.steps(40)  # braking again at once
+    first_on = next(i for i, c in enumerate(cmds) if c.enable)
+    assert all(c.reason == RegenReason.HELD_OFF for c in cmds[:first_on])
+    on_t = off_t + (first_on + 1) * DT
+    assert on_t - off_t >= cfg.min_toggle_interval_s - 1e-9
+    assert all(c.enable for c in cmds[first_on:])
+
+
+def test_chattering_deceleration_toggles_at_most_once_per_interval() -> None:
+    cfg = StrategyConfig()
+    d = regenerating()
+    toggles = []
+    enabled = True
+    for i in range(500):  # deceleration crossing the threshold every sample for 10 s
+        cmd = d.step(accel_mps2=-1.0 if i % 2 else 0.0)
+        if cmd.enable != enabled:
+            toggles.append(d.t - DT)
+            enabled = cmd.enable
+    gaps = [b - a for a, b in zip(toggles, toggles[1:], strict=False)]
+    assert toggles and min(gaps) >= cfg.min_toggle_interval_s - 1e-9
+    assert len(toggles) <= 10 / cfg.min_toggle_interval_s + 1
+
+
+def test_time_going_backwards_is_off_and_restarts_the_interval() -> None:
+    d = regenerating()
+    d.t -= 10.0
+    cmd = d.step()
+    assert (cmd.enable, cmd.reason) == (False, RegenReason.TIME_FAULT)
+    cmds = d.steps(40)  # the new clock is accepted; switching on waits a fresh interval
+    first_on = next(i for i, c in enumerate(cmds) if c.enable)
+    assert first_on * DT >= StrategyConfig().min_toggle_interval_s - 1e-9
+    for bad_t in (math.nan, math.inf):
+        d.t = bad_t
+        cmd = d.step()
+        assert (cmd.enable, cmd.reason) == (False, RegenReason.TIME_FAULT)
+
+
+def constant(value: float) -> PowerEstimator:
+    return lambda speed_kmh, accel_mps2: value
+
+
+def test_power_estimator_is_pluggable_and_sanitised() -> None:
+    def estimate(speed_kmh: float, accel_mps2: float) -> float:
+        return speed_kmh * 2.0
+
+    d = Drive(RegenStrategy(power_estimator=estimate))
+    d.steps(100, phase=L, speed_kmh=0.0)
+    d.step(phase=T)
+    assert d.step(speed_kmh=12.0).power_limit_kw == 24.0
+    for bad, expected in ((math.nan, 0.0), (-5.0, 0.0), (1e9, 80.0)):
+        d = Drive(RegenStrategy(power_estimator=constant(bad)))
+        d.steps(100, phase=L, speed_kmh=0.0)
+        d.step(phase=T)
+        cmd = d.step()
+        assert cmd.enable and cmd.power_limit_kw == expected
+
+    def broken(speed_kmh: float, accel_mps2: float) -> float:
+        raise ZeroDivisionError
+
+    d = Drive(RegenStrategy(power_estimator=broken))
+    d.steps(100, phase=L, speed_kmh=0.0)
+    d.step(phase=T)
+    assert d.step().power_limit_kw == 0.0
+
+
+def test_reset_forgets_the_cycle() -> None:
+    d = regenerating()
+    d.strategy.reset()
+    cmd = d.step()
+    assert (cmd.enable, cmd.reason) == (False, RegenReason.NOT_AFTER_LOADING)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"min_speed_kmh": -1.0},
+        {"min_confidence": 1.5},
+        {"min_toggle_interval_s": math.nan},
+        {"max_regen_power_kw": -1.0},
+        {"loaded_mass_kg": 0.0},
+        {"chain_efficiency": 2.0},
+        {"loaded_boom_dp_bar": math.inf},
+    ],
+)
+def test_bad_config_is_one_clear_error(kwargs: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match="StrategyConfig: "):
+        StrategyConfig(**kwargs)
