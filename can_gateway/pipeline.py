@@ -319,6 +319,14 @@ class Pipeline:
             raise ValueError(
                 f"model inputs {list(spec.signals)} differ from the DBC mapping {list(INPUT_SIGNALS)}"
             )
+        for name in INPUT_SIGNALS:  # the model's inputs must be where the DBC mapping says
+            message = SIGNAL_MESSAGE[name]
+            try:
+                signal_names = {sig.name for sig in codec.message(message).signals}
+            except KeyError:
+                raise ValueError(f"the DBC {codec.path} has no message {message}") from None
+            if name not in signal_names:
+                raise ValueError(f"the DBC {codec.path} has no signal {name} in {message}")
         self.config = config
         self.codec = codec
         self.fast = FastCodec(codec)

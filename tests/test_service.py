@@ -8,6 +8,7 @@ import io
 import threading
 import time
 import uuid
+from pathlib import Path
 
 import can
 import pytest
@@ -322,3 +323,48 @@ def test_sigterm_sends_the_safe_command_closes_and_returns_0_within_1_s(model_pa
         .decode(bytes(sent[-1].data), decode_choices=False)
     )
     assert last["Phase"] == 3 and last["RegenEnable"] == 0 and last["PhaseConfidence"] == 0
+
+
+def test_metrics_follow_the_pipeline(model_path):
+    from prometheus_client import generate_latest
+
+    from can_gateway.adapters.metrics import Metrics
+
+    channel = f"metrics-{uuid.uuid4().hex}"
+    settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
+    metrics = Metrics()
+    pipeline = build_pipeline(settings, model_path, metrics=metrics)
+    service = GatewayService(settings, pipeline, log=LOG, metrics=metrics, handle_signals=False)
+    machine_bus = can.Bus(interface="virtual", channel=channel)
+    machine = ScriptedMachine(machine_bus, seconds=2.0)
+    try:
+        machine.start()
+        bad_crc = can.Message(arbitration_id=0x18FF1021, data=bytes(8), is_extended_id=True)
+        threading.Timer(0.7, machine_bus.send, (bad_crc,)).start()
+        assert run_service(service, 1.5) == 0
+    finally:
+        machine.stop_event.set()
+        machine.join(2)
+        machine_bus.shutdown()
+    text = generate_latest(metrics.registry).decode()
+    samples = {
+        line.split(" ")[0]: float(line.split(" ")[1])
+        for line in text.splitlines()
+        if line and not line.startswith("#")
+    }
+    assert samples["can_gateway_frames_in_total"] == pipeline.counters.frames_in > 100
+    assert samples['can_gateway_frames_rejected_total{reason="bad_crc"}'] == 1
+    assert samples["can_gateway_frames_out_total"] >= pipeline.counters.ticks
+    assert samples["can_gateway_inference_seconds_count"] == pipeline.counters.predictions > 0
+    assert any(k.startswith("can_gateway_phase_duration_seconds_count") for k in samples)
+
+
+def test_a_dbc_without_the_models_signals_refuses_to_start(tmp_path, model_path):
+    from can_gateway.runtime import StartupError
+
+    dbc = Path(Codec().path).read_text().replace("SG_ BoomCylPressureDiff", "SG_ BoomPressure")
+    bad = tmp_path / "other.dbc"
+    bad.write_text(dbc)
+    settings = Settings.model_validate({"gateway": {"dbc": str(bad)}})
+    with pytest.raises(StartupError, match="no signal BoomCylPressureDiff in WL_Hydraulics"):
+        build_pipeline(settings, model_path)
