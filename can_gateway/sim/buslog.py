@@ -102,7 +102,11 @@ def _decimals(scale: float) -> int:
 
 
 def write_truth_csv(result: SimulationResult, path: str | Path) -> None:
-    """Columns t, phase (travel/loading/unloading), then the five INPUT_SIGNALS in DBC units."""
+    """Columns t, phase (travel/loading/unloading), then the five INPUT_SIGNALS in DBC units.
+
+    `phase` is `result.phase`, i.e. after any label noise the run was asked for; the
+    signals are exactly the values the bus log carries.
+    """
     from can_gateway.sim.sensors import dbc_limits
 
     limits = dbc_limits()

@@ -18,9 +18,11 @@ Phase labels (reproducible; `phase_clean` in the result):
 - LOADING begins at the first sample where the bucket touches the heap face,
   i.e. where the driver's push into the heap starts (the heap reaction and so
   the drive pressure rise with the boom low and the bucket level) and ends
-  with the last sample before the driver moves the selector to reverse to back
-  out, after the last crowd stroke (bucket fully crowded) and the release of
-  the push. The machine is near standstill, forward, bucket low, in the heap.
+  with the last sample before the driver moves the selector out of forward
+  (to reverse, sometimes through neutral) to back out, i.e. after the last
+  crowd stroke (bucket fully crowded), the release of the push and the machine
+  coming to rest. Throughout, the machine is at walking pace or stopped,
+  selector forward, boom low, in the heap; the push lasts to the end.
   A re-dig gives a second LOADING interval; the short reverse and the drive
   back into the heap between the two are TRAVEL.
 - UNLOADING begins at the first sample of the dump tilt at the truck (the
