@@ -91,10 +91,13 @@ def test_regenerates_braking_forward_after_loading_with_a_loaded_bucket() -> Non
     d = after_loading()
     cmds = d.steps(50)
     assert all(c.enable and c.reason == "regenerating" for c in cmds)
-    # P = 0.8 * 0.8 * 0.98 * 14 t * (10 / 3.6) m/s * 1 m/s^2
-    expected_kw = 0.6272 * 14_000 * (10 / 3.6) * 1.0 / 1000
+    # Default (core.energy): P = 0.8 * 0.8 * 0.98 * 14 t * (10 / 3.6) m/s * (1 - 0.05 g) m/s^2,
+    # the deceleration beyond what rolling resistance on gravel does by itself.
+    expected_kw = 0.6272 * 14_000 * (10 / 3.6) * (1.0 - 0.05 * 9.81) / 1000
     assert cmds[0].power_limit_kw == pytest.approx(expected_kw)
-    assert expected_kw == pytest.approx(24.39, abs=0.01)
+    assert expected_kw == pytest.approx(12.43, abs=0.01)
+    # The kinetic upper estimate: all of the deceleration, P = 0.6272 * 14 t * v * a.
+    assert kinetic_power_limit_kw(10.0, -1.0) == pytest.approx(24.39, abs=0.01)
 
 
 def test_power_limit_is_clipped_and_zero_when_off() -> None:

@@ -3,8 +3,9 @@
 What belongs here: the decision RegenEnable on/off and the requested power
 limit for one 50 Hz sample, from the supervised phase and the vehicle state.
 Pure: no I/O, no clock (time is the `t` argument). The energy physics live in
-`core.energy`; this first version estimates the power itself (see
-`kinetic_power_limit_kw`) and accepts a better estimator as a plug-in.
+`core.energy`: the default power limit is `energy_power_limit_kw`, which calls
+`core.energy.regen_power_limit_w`; `kinetic_power_limit_kw` is the simpler
+upper estimate. Any other estimator can be plugged in.
 
 RegenEnable is on only while all of these hold (checked in this order; the
 first that fails is the command's `reason`):
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Final
 
+from can_gateway.core import energy
 from can_gateway.core.signals import Direction, Phase
 from can_gateway.core.supervisor import SupervisedPhase
 
@@ -133,6 +135,19 @@ def kinetic_power_limit_kw(
     return chain_efficiency * mass_kg * speed_mps * deceleration / 1000.0
 
 
+def energy_power_limit_kw(
+    speed_kmh: float, accel_mps2: float, mass_kg: float = LOADED_MASS_KG
+) -> float:
+    """core.energy's limit: braking power beyond what rolling resistance (gravel, 0.05) takes,
+    times the chain, within the boom pump's rating and a nominal truck-loading lift."""
+    return (
+        energy.regen_power_limit_w(
+            speed_kmh / KMH_PER_MPS, -accel_mps2, mass_kg, energy.nominal_lift_energy_j()
+        )
+        / 1000.0
+    )
+
+
 class RegenStrategy:
     """RegenEnable and power limit per sample; remembers the cycle and the last toggle."""
 
@@ -144,7 +159,7 @@ class RegenStrategy:
         self.config = config if config is not None else StrategyConfig()
         cfg = self.config
         self._estimate: PowerEstimator = power_estimator or (
-            lambda v, a: kinetic_power_limit_kw(v, a, cfg.loaded_mass_kg, cfg.chain_efficiency)
+            lambda v, a: energy_power_limit_kw(v, a, cfg.loaded_mass_kg)
         )
         self.reset()
 
