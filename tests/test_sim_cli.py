@@ -92,3 +92,24 @@ def test_acceptance_30_cycles_under_a_minute_and_cantools_decodes_every_frame(
     frames = log.count(b"\n")
     assert text.count("WL_Hydraulics(") + text.count("WL_Drive(") == frames
     assert "Unknown" not in text and "rror" not in text
+
+
+def test_several_drivers_after_one_option(tmp_path: Path) -> None:
+    proc = run(
+        "--out", str(tmp_path / "d"), "--cycles", "8", "--seed", "3", "--driver", "senior", "novice"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "drivers: novice, senior" in proc.stdout
+
+
+def test_plot_without_matplotlib_is_one_clear_line(tmp_path: Path) -> None:
+    code = (
+        "import sys; sys.modules['matplotlib'] = None\n"
+        "from can_gateway.cli import main\n"
+        f"sys.exit(main(['simulate', '--out', {str(tmp_path / 'p')!r}, '--cycles', '1', '--plot']))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "matplotlib" in proc.stderr and "pip install" in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+    assert not (tmp_path / "p" / "bus.log").exists()  # failed before the work

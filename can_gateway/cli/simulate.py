@@ -20,10 +20,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--driver",
-        action="append",
+        action="extend",
+        nargs="+",
         choices=DRIVER_PROFILES,
         metavar="NAME",
-        help=f"driver profile, repeatable ({', '.join(DRIVER_PROFILES)}); default: all, rotated",
+        help=f"driver profile(s), rotated per session ({', '.join(DRIVER_PROFILES)}); default: all, rotated",
     )
     parser.add_argument(
         "--material", choices=sorted(MATERIALS), help="heap material; default mixed"
@@ -56,14 +57,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import importlib
     import time
     from pathlib import Path
+    from types import ModuleType
 
     from can_gateway.cli import CliError
     from can_gateway.sim import simulate, write_bus_log, write_truth_csv
 
     if args.cycles < 1 or args.cycles > 100_000:
         raise CliError(f"--cycles must be within 1..100000, got {args.cycles}")
+    plot: ModuleType | None = None
+    if args.plot:  # fail before the work, not after it
+        try:
+            plot = importlib.import_module("can_gateway.sim.plot")
+        except ModuleNotFoundError as exc:
+            raise CliError(
+                f"--plot needs matplotlib ({exc.name} is missing): pip install 'can-gateway[plot]'"
+            ) from None
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -89,14 +100,8 @@ def run(args: argparse.Namespace) -> int:
         write_truth_csv(result, out / "truth.csv")
     except OSError as exc:
         raise CliError(f"cannot write into {out}: {exc.strerror}") from None
-    if args.plot:
-        try:
-            from can_gateway.sim.plot import plot_signals
-        except ModuleNotFoundError as exc:
-            raise CliError(
-                f"--plot needs matplotlib ({exc.name} is missing): pip install 'can-gateway[plot]'"
-            ) from None
-        plot_signals(result, out / "signals.png")
+    if plot is not None:
+        plot.plot_signals(result, out / "signals.png")
     shares = result.phase_shares(clean=False)
     drivers = sorted({c.driver for c in result.cycles_info})
     print(
