@@ -1,0 +1,100 @@
+"""The supervisor on simulated Y cycles: measured boundary delay, flicker removal, no L<->U.
+
+The probabilities come from the simulator's labels through a surrogate model that makes
+the errors the paper reports (Fig. 7: hesitation at phase boundaries, isolated short
+flicker; never loading <-> unloading), so these tests run without a trained model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from can_gateway.core.signals import Phase
+from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
+from can_gateway.sim.simulate import simulate
+
+HESITATION = 3  # samples either side of a boundary where the surrogate may pick the other phase
+
+
+@pytest.fixture(scope="module")
+def labels() -> np.ndarray:
+    return simulate(8, 21).phase_clean.astype(np.int64)
+
+
+def runs(seq: np.ndarray) -> list[tuple[int, int]]:
+    """(value, start index) of each run of equal values."""
+    starts = np.flatnonzero(np.diff(seq)) + 1
+    return [(int(seq[0]), 0)] + [(int(seq[s]), int(s)) for s in starts]
+
+
+def surrogate(labels: np.ndarray, seed: int) -> np.ndarray:
+    """The model's arg-max labels: truth with boundary hesitation and isolated 1-3 sample flicker."""
+    rng = np.random.default_rng(seed)
+    out = labels.copy()
+    n = len(labels)
+    boundaries = np.flatnonzero(np.diff(labels)) + 1
+    for b in boundaries.tolist():
+        for k in range(max(b - HESITATION, 1), min(b + HESITATION, n)):
+            if rng.random() < 0.5:
+                out[k] = labels[b - 1] if k >= b else labels[b]
+    near = np.zeros(n, dtype=bool)
+    for edge in boundaries.tolist():
+        near[max(edge - 10, 0) : edge + 10] = True
+    for start in rng.choice(n, size=n // 100, replace=False):
+        length = int(rng.integers(1, 4))
+        if near[start : start + length].any():
+            continue
+        wrong = int(rng.integers(1, 3)) if labels[start] == Phase.TRAVEL else Phase.TRAVEL
+        out[start : start + length] = wrong
+        near[max(start - 5, 0) : start + length + 5] = True  # keep flickers isolated
+    return out
+
+
+def supervise(argmax: np.ndarray, config: SupervisorConfig) -> np.ndarray:
+    sup = PhaseSupervisor(config)
+    out = np.empty(len(argmax), dtype=np.int64)
+    for i, label in enumerate(argmax):
+        p = np.full(3, 0.05)
+        p[label] = 0.9
+        out[i] = sup.step(i * 0.02, p, True).phase
+    return out
+
+
+def test_clean_boundaries_cost_exactly_the_documented_delay(labels: np.ndarray) -> None:
+    config = SupervisorConfig()
+    supervised = supervise(labels, config)
+    truth_runs, sup_runs = runs(labels), runs(supervised)
+    assert sup_runs[0] == (Phase.UNKNOWN, 0)  # starting
+    assert [v for v, _ in sup_runs[1:]] == [v for v, _ in truth_runs]
+    delays = [s - t for (_, t), (_, s) in zip(truth_runs, sup_runs[1:], strict=True)]
+    assert set(delays) == {config.boundary_delay_samples}
+    print(f"\n{len(delays)} boundaries, delay {delays[0]} samples ({delays[0] * 20} ms) each")
+
+
+def test_hesitation_and_flicker_are_removed_without_missing_a_phase(labels: np.ndarray) -> None:
+    config = SupervisorConfig()
+    argmax = surrogate(labels, seed=5)
+    supervised = supervise(argmax, config)
+    truth_runs, raw_runs, sup_runs = runs(labels), runs(argmax), runs(supervised)
+    # Every phase of the truth, in order, and nothing else: no flicker survives.
+    assert [v for v, _ in sup_runs[1:]] == [v for v, _ in truth_runs]
+    assert len(raw_runs) > 2 * len(truth_runs)  # the surrogate really flickers
+    delays = np.array([s - t for (_, t), (_, s) in zip(truth_runs, sup_runs[1:], strict=True)])
+    # The switch needs debounce_samples consecutive samples of the new phase; hesitation can
+    # move those by up to HESITATION samples either way (never before the boundary here).
+    assert delays[1:].min() >= max(config.boundary_delay_samples - HESITATION, 0)
+    assert delays[1:].max() <= config.boundary_delay_samples + HESITATION
+    known = supervised != Phase.UNKNOWN
+    raw_acc = float(np.mean(argmax == labels))
+    sup_acc = float(np.mean(supervised[known] == labels[known]))
+    assert sup_acc > raw_acc
+    seq = supervised[known]
+    pairs = set(zip(seq[:-1].tolist(), seq[1:].tolist(), strict=True))
+    assert (Phase.LOADING, Phase.UNLOADING) not in pairs
+    assert (Phase.UNLOADING, Phase.LOADING) not in pairs
+    print(
+        f"\nraw runs {len(raw_runs)} vs truth {len(truth_runs)} vs supervised {len(sup_runs) - 1};"
+        f" accuracy raw {raw_acc:.4f} supervised {sup_acc:.4f};"
+        f" boundary delay median {np.median(delays[1:]):.0f}, max {delays[1:].max()} samples"
+    )
