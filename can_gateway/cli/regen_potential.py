@@ -139,6 +139,7 @@ def _summary(totals: dict[str, float], cycles: int) -> dict[str, Any]:
             "braking_wheel": _kj(totals["braking_wheel"] / per),
             "braking_wheel_loaded": _kj(totals["braking_loaded"] / per),
             "braking_wheel_while_lifting": _kj(totals["braking_lifting"] / per),
+            "lift_shaft_while_braking": _kj(totals["lift_while_braking"] / per),
             "recoverable_shaft": _kj(totals["recoverable_shaft"] / per),
             "recovered_shaft": _kj(totals["recovered_shaft"] / per),
             "peak_kinetic_loaded": _kj(totals["peak_kinetic_loaded"] / per),
@@ -167,6 +168,7 @@ def analyse(cycles: int, seed: int) -> tuple[dict[str, Any], list[dict[str, Any]
         "braking_wheel",
         "braking_loaded",
         "braking_lifting",
+        "lift_while_braking",
         "recoverable_shaft",
         "recovered_shaft",
         "accumulator_shaft",
@@ -209,6 +211,9 @@ def analyse(cycles: int, seed: int) -> tuple[dict[str, Any], list[dict[str, Any]
                 "braking_wheel": _sums_by(labels, flows.braking_wheel_power_w, dt, n),
                 "braking_loaded": _sums_by(labels, flows.braking_wheel_power_w * loaded, dt, n),
                 "braking_lifting": _sums_by(labels, flows.braking_wheel_power_w * lifting, dt, n),
+                "lift_while_braking": _sums_by(
+                    labels, flows.lift_shaft_power_w * (flows.braking_wheel_power_w > 0), dt, n
+                ),
                 "recoverable_shaft": _sums_by(labels, flows.braking_wheel_power_w * chain, dt, n),
                 "recovered_shaft": _sums_by(labels, flows.recovered_shaft_power_w, dt, n),
             }
@@ -323,10 +328,23 @@ def _explanation(cases: list[dict[str, Any]]) -> list[str]:
         f"friction {soft['friction']}: rolling resistance alone decelerates the machine by "
         f"{soft['friction'] * 9.81:.2f} m/s^2, more than any driver brakes, so nothing is left to recover"
     )
+    from can_gateway.core.energy import TYPICAL_FRICTION
+
+    typical = next((c for c in cases if c["friction"] == TYPICAL_FRICTION), cases[0])
+    best = min(cases, key=lambda c: c["friction"])
+    pc = typical["per_cycle_kj"]
     lines.append(
-        "the paper's ~9 % is reached here only without the simultaneity bound (energy stored and used "
-        "later, or counted against drive energy alone); a lift that runs mostly while accelerating and "
-        "cruising to the truck overlaps only the last deceleration before the truck"
+        f"the paper's ~{PAPER_GAIN_PCT:.0f} % is reached here only without the 'at that moment' bound: "
+        f"an ideal accumulator gives +{typical['gain_with_ideal_accumulator_pct']} % at friction "
+        f"{typical['friction']}, a lift done entirely while braking loaded gives "
+        f"+{best['gain_with_lift_timed_to_braking_pct']} % at friction {best['friction']}; as driven, "
+        f"the boom rises mostly while the machine accelerates, cruises or waits at the truck "
+        f"(only {_ratio_pct(pc['lift_shaft_while_braking'], pc['lift_shaft'])} % of the lift energy "
+        "is drawn while the machine brakes), so only "
+        f"{_ratio_pct(pc['braking_wheel_while_lifting'], pc['braking_wheel'])} % of the braking "
+        f"energy meets a lifting boom, and "
+        f"{round(100 - _ratio_pct(pc['braking_wheel_loaded'], pc['braking_wheel']), 2)} % is braked "
+        "with an empty bucket, when there is nothing to lift"
     )
     return lines
 
