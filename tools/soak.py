@@ -10,7 +10,8 @@ chunk), with a small share of faults mixed in (dropped frames, bit flips,
 repeated frames; `--fault-rate`), and it goes through the same replay path as
 `can-gateway replay` (TickDriver + Pipeline, log clock). Nothing is kept per
 frame or per decision, so the process's resident memory should stay flat: it
-is read from /proc/self/statm after every simulated hour (after a gc pass), and
+is read from /proc/self/statm after every simulated hour (at the next chunk
+boundary, after a gc pass), and
 the growth from the end of the first hour (warm-up: imports, onnxruntime
 arenas, caches) to the end is compared with `--max-growth-mb` (default 5).
 
@@ -38,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 PAGE_SIZE = os.sysconf("SC_PAGE_SIZE")
-CHUNK_CYCLES = 20
+CHUNK_CYCLES = 2  # small chunks: the simulator's own transient memory stays small
 
 
 def rss_mb() -> float:
@@ -83,16 +84,15 @@ class MachineStream:
         rng = self.rng
         rate = self.fault_rate
         while True:
+            # Between chunks the previous chunk's arrays are garbage: a fair moment to read RSS.
+            self._checkpoint(start)
             result = simulate(CHUNK_CYCLES, self.seed * 100_003 + chunk, t0=start)
             self.sim_s += result.duration_s
             previous: dict[int, bytes] = {}  # last frame per identifier, for repeats
             for t, can_id, data in frames(result, seed=chunk, codec=self.codec, counters=counters):
                 if t - self.t0 >= self.end_s:
-                    self._checkpoint(t)
                     return
                 self.frames += 1
-                if self.frames % 50_000 == 0:
-                    self._checkpoint(t)
                 if rate and rng.random() < rate:
                     kind = rng.choice(("drop", "bitflip", "repeat"))
                     self.faults[kind] += 1
