@@ -100,6 +100,10 @@ class Mode(Enum):
     RECOVERING = "recovering"  # after a fault: counting consecutive good samples
     SEARCHING = "searching"  # UNKNOWN with good inputs: waiting for a confident phase
 
+    # Members are singletons: identity hashing is correct and skips Enum's Python-level
+    # __hash__ on the per-sample table look-ups.
+    __hash__ = object.__hash__
+
 
 class Event(Enum):
     """What one sample amounts to, from the supervisor's point of view."""
@@ -112,6 +116,8 @@ class Event(Enum):
     HOLD_EXPIRED = "hold_expired"  # not supported for hold_low_confidence_s
     PENDING = "pending"  # good sample in an UNKNOWN mode, nothing to enter yet
     RECOVERED = "recovered"  # enough good samples after a fault, nothing to enter yet
+
+    __hash__ = object.__hash__  # as Mode's
 
 
 # (mode, event) -> next mode. A pair that is missing cannot happen (step asserts it).
@@ -261,7 +267,8 @@ class PhaseSupervisor:
         cfg = self.config
         previous_phase = self.phase
         probs, model_ok = self._check_probabilities(probabilities)
-        raw_phase = Phase(int(np.argmax(probs))) if probs is not None else Phase.UNKNOWN
+        # First maximum, as numpy's argmax.
+        raw_phase = KNOWN_PHASES[probs.index(max(probs))] if probs is not None else Phase.UNKNOWN
 
         fault = self._fault_of(t, probabilities, model_ok, inputs_valid, input_fault)
         if fault is not None:
@@ -305,8 +312,8 @@ class PhaseSupervisor:
 
     # -- helpers -------------------------------------------------------------
 
-    def _check_probabilities(self, probabilities: object) -> tuple[np.ndarray | None, bool]:
-        """(probabilities as float64[3] or None, whether the model output is usable)."""
+    def _check_probabilities(self, probabilities: object) -> tuple[list[float] | None, bool]:
+        """(the three probabilities as Python floats or None, whether the output is usable)."""
         if probabilities is None:
             return None, False
         try:
@@ -323,7 +330,7 @@ class PhaseSupervisor:
                 return None, False
         if abs(values[0] + values[1] + values[2] - 1.0) > tol:
             return None, False
-        return probs, True
+        return values, True
 
     def _fault_of(
         self,
@@ -347,7 +354,7 @@ class PhaseSupervisor:
         self._candidate = None
         self._candidate_count = 0
 
-    def _track_candidate(self, probs: np.ndarray, raw_phase: Phase) -> None:
+    def _track_candidate(self, probs: list[float], raw_phase: Phase) -> None:
         current = self.phase if self.mode in _PHASE_MODES else Phase.UNKNOWN
         if raw_phase == current or probs[raw_phase] < self.config.enter_confidence:
             self._reset_candidate()
@@ -357,7 +364,7 @@ class PhaseSupervisor:
             self._candidate = raw_phase
             self._candidate_count = 1
 
-    def _classify(self, t: float, probs: np.ndarray) -> Event:
+    def _classify(self, t: float, probs: list[float]) -> Event:
         cfg = self.config
         debounced = self._candidate is not None and self._candidate_count >= cfg.debounce_samples
         if self.mode not in _PHASE_MODES:
