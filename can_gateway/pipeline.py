@@ -524,7 +524,7 @@ class Pipeline:
         self.counters.predictions += n
         if out.shape != (n, 3):
             return None
-        return out
+        return out.astype(np.float64)  # once per batch: the supervisor reads float64 rows
 
     def decide(self, prepared: PreparedTick, probabilities: np.ndarray | None) -> TickResult:
         """Stage 2: supervisor, strategy and the command for one prepared tick."""
@@ -739,12 +739,10 @@ class TickDriver:
         return _NO_RESULTS
 
     def advance(self, now: float) -> list[TickResult]:
-        """Run every tick due at or before `now`."""
-        return list(self.iter_advance(now))
-
-    def iter_advance(self, now: float) -> Iterator[TickResult]:
+        """Run every tick due at or before `now`; returns the finished ticks' results in order."""
+        out: list[TickResult] = []
         if self._k is None:
-            return
+            return out
         first_due = self._k * self.period
         if now - first_due > self.max_gap_s:
             # Show the gap for max_gap_s as live would, then move the grid to `now`.
@@ -753,33 +751,34 @@ class TickDriver:
                 t = round(self._k * self.period, 6)
                 self._last_tick_t = t
                 self._k += 1
-                yield from self._tick(t)
+                self._tick(t, out)
             self.pipeline.events.append(Event(now, "clock_jump", {"from": first_due, "to": now}))
             self.pipeline.counters.clock("clock_jump")
             self.pipeline.reset_inputs()
             self.start(now)
-            return
+            return out
         while self._k * self.period <= now + 1e-9:
             t = round(self._k * self.period, 6)
             self._last_tick_t = t
             self._k += 1
-            if self.batch == 1:
-                yield self.pipeline.tick(t)
-            else:
-                yield from self._tick(t)
+            self._tick(t, out)
+        return out
 
-    def _tick(self, t: float) -> Iterator[TickResult]:
+    def iter_advance(self, now: float) -> Iterator[TickResult]:
+        yield from self.advance(now)
+
+    def _tick(self, t: float, out: list[TickResult]) -> None:
         if self.batch == 1:
-            yield self.pipeline.tick(t)
+            out.append(self.pipeline.tick(t))
             return
         prepared = self.pipeline.prepare(t, self._rows)
         self._pending.append(prepared)
         if prepared.window_row is not None:
             self._rows += 1
             if self._rows == self.batch:
-                yield from self._flush()
+                self._flush(out)
 
-    def _flush(self) -> Iterator[TickResult]:
+    def _flush(self, out: list[TickResult]) -> None:
         """Stage 2 of the pending ticks, in order, after one model call for all their windows."""
         if not self._pending:
             return
@@ -788,11 +787,14 @@ class TickDriver:
         decide = self.pipeline.decide
         for prepared in pending:
             row = prepared.window_row
-            yield decide(prepared, scored[row] if scored is not None and row is not None else None)
+            out.append(
+                decide(prepared, scored[row] if scored is not None and row is not None else None)
+            )
 
     def finish(self) -> list[TickResult]:
         """End of a log: the tick that closes the last frame's period."""
         results = (
             self.advance(self.last_frame_t + self.period) if self.last_frame_t is not None else []
         )
-        return results + list(self._flush())
+        self._flush(results)
+        return results

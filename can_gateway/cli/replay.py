@@ -15,7 +15,7 @@ HELP = "run the live pipeline over a bus log (candump -L .log, .asc, .blf, .trc,
 
 # Windows scored per model call when replaying as fast as possible; the decisions are
 # those of one call per tick (the pipeline's two-stage tick), only cheaper.
-REPLAY_BATCH = 128
+REPLAY_BATCH = 256
 PROGRESS_MIN_BYTES = 4 << 20  # show progress only for logs of some size
 
 
