@@ -97,12 +97,13 @@ class NotifyListener:
     def wait_for(self, line: str, timeout: float, after: float = -1.0) -> float | None:
         """Monotonic time `line` arrived (after `after`), or None once `timeout` has passed."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while True:
             hits = [t for t in self.times_of(line) if t > after]
             if hits:
                 return hits[0]
+            if time.monotonic() >= deadline:
+                return None
             time.sleep(0.01)
-        return None
 
     def close(self) -> None:
         self._stop.set()
@@ -142,6 +143,7 @@ class MachinePlayer:
         self.codec = codec
         self.values = values
         self.sent = 0
+        self.paused = threading.Event()  # set: the controllers fall silent
         self._ids = {name: codec.frame_id(name) for name in ("WL_Hydraulics", "WL_Drive")}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="machine", daemon=True)
@@ -156,6 +158,8 @@ class MachinePlayer:
         next_t = start
         while not self._stop.is_set():
             for name, values in self.values(next_t - start).items():
+                if self.paused.is_set():
+                    break
                 data = self.codec.encode(name, values, counter)
                 try:
                     self.bus.send(
@@ -224,12 +228,13 @@ class BusRecorder:
 
     def wait_for(self, predicate: Callable[[Command], bool], timeout: float) -> Command | None:
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while True:
             for command in self.snapshot():
                 if predicate(command):
                     return command
+            if time.monotonic() >= deadline:
+                return None
             time.sleep(0.01)
-        return None
 
     def stop(self) -> None:
         self._stop.set()

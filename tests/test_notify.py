@@ -13,6 +13,12 @@ import pytest
 from can_gateway.adapters import notify
 
 
+@pytest.fixture(autouse=True)
+def _watchdog_armed_for_us(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+
+
 @pytest.fixture
 def listener(monkeypatch: pytest.MonkeyPatch) -> Iterator[socket.socket]:
     """A bound NOTIFY_SOCKET on a short filesystem path (sun_path holds 108 bytes)."""
@@ -78,6 +84,27 @@ def test_no_op_without_notify_socket(monkeypatch: pytest.MonkeyPatch) -> None:
     assert notify.watchdog() is False
     assert notify.stopping() is False
     assert notify.status("x") is False
+
+
+@pytest.mark.parametrize(
+    ("usec", "pid"),
+    [(None, None), ("0", None), ("2000000", "1")],
+    ids=["unset", "zero", "other-pid"],
+)
+def test_no_watchdog_ping_unless_armed_for_this_process(
+    listener: socket.socket, monkeypatch: pytest.MonkeyPatch, usec: str | None, pid: str | None
+) -> None:
+    for name, value in (("WATCHDOG_USEC", usec), ("WATCHDOG_PID", pid)):
+        if value is None:
+            monkeypatch.delenv(name, raising=False)
+        else:
+            monkeypatch.setenv(name, value)
+    assert notify.watchdog() is False
+    assert notify.ready() is True  # the other messages still go out
+    listener.settimeout(0.2)
+    assert _received(listener) == "READY=1"
+    with pytest.raises(TimeoutError):
+        _received(listener)
 
 
 @pytest.mark.parametrize("value", ["", "@", "relative/path", "vsock:2:1234"])

@@ -56,7 +56,14 @@ def ready(status_text: str | None = None) -> bool:
 
 
 def watchdog() -> bool:
-    """WATCHDOG=1: the pipeline has made progress since the last ping."""
+    """WATCHDOG=1: the pipeline has made progress since the last ping.
+
+    Sent only when systemd armed a watchdog for this very process (see
+    `watchdog_timeout`): a child that inherited its parent's environment, or a
+    wrapper's process, must not keep a hung main process alive.
+    """
+    if watchdog_timeout() is None:
+        return False
     return notify("WATCHDOG=1")
 
 
