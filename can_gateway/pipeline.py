@@ -357,6 +357,9 @@ class Pipeline:
         # Model input rows: row 0 for live ticks, up to `max_batch` rows for replay batches.
         self.max_batch = max_batch
         self._windows = np.zeros((max_batch, spec.window, len(INPUT_SIGNALS)), dtype=np.float32)
+        self._spare_windows = np.zeros_like(
+            self._windows
+        )  # replay scores one while filling the other
         self._speed_index = INPUT_SIGNALS.index("VehicleSpeed")
         self._direction_index = INPUT_SIGNALS.index("DirectionSelector")
         self._boom_index = INPUT_SIGNALS.index("BoomCylPressureDiff")
@@ -512,15 +515,28 @@ class Pipeline:
         """Run the model over batch rows 0..n-1; None when it failed (a model fault, not a crash)."""
         start = self._perf() if self._perf is not None else 0.0
         try:
-            out = np.asarray(self.scorer.predict(self._windows[:n]))
+            out: Any = self.scorer.predict(self._windows[:n])
         except Exception as exc:
+            out = exc
+        if self._perf is not None and self._on_inference is not None and n:
+            self._on_inference((self._perf() - start) / n)
+        return self.accept_scores(out, n)
+
+    def take_rows(self, n: int) -> np.ndarray:
+        """Hand rows 0..n-1 to a scorer running elsewhere; prepare() goes on in the spare buffer."""
+        filled = self._windows[:n]
+        self._windows, self._spare_windows = self._spare_windows, self._windows
+        return filled
+
+    def accept_scores(self, out: Any, n: int) -> np.ndarray | None:
+        """Check what the scorer returned for n windows (or the exception it raised)."""
+        if isinstance(out, BaseException):
             self.counters.model_errors += 1
             self.events.append(
-                Event(self._now, "model_error", {"error": f"{type(exc).__name__}: {exc}"})
+                Event(self._now, "model_error", {"error": f"{type(out).__name__}: {out}"})
             )
             return None
-        if self._perf is not None and self._on_inference is not None:
-            self._on_inference((self._perf() - start) / n)
+        out = np.asarray(out)
         self.counters.predictions += n
         if out.shape != (n, 3):
             return None
@@ -645,6 +661,13 @@ class Pipeline:
 _NO_RESULTS: list[TickResult] = []  # shared, never appended to
 
 
+def _predict_or_exception(scorer: Scorer, windows: np.ndarray) -> Any:
+    try:
+        return scorer.predict(windows)
+    except Exception as exc:  # handed back to the pipeline thread, counted there
+        return exc
+
+
 class TickDriver:
     """Runs a Pipeline's 50 Hz ticks on the frames' own clock; identical for live and replay.
 
@@ -666,6 +689,7 @@ class TickDriver:
         max_gap_s: float | None = None,
         recorder: Callable[[float, int, bytes, dict[str, bool]], None] | None = None,
         batch: int = 1,
+        overlap: bool = False,
     ) -> None:
         if not 1 <= batch <= pipeline.max_batch:
             raise ValueError(f"batch must be 1..{pipeline.max_batch}")
@@ -673,6 +697,14 @@ class TickDriver:
         self.batch = batch
         self._pending: list[PreparedTick] = []
         self._rows = 0
+        # overlap: the model scores one batch in a worker thread (onnxruntime releases the
+        # GIL) while this thread prepares the next; decisions and their order are unchanged.
+        self._executor: Any = None
+        if overlap and batch > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="scorer")
+        self._in_flight: tuple[list[PreparedTick], Any, int] | None = None
         self.period = pipeline.period
         self.max_gap_s = max_gap_s if max_gap_s is not None else pipeline.config.gateway.max_gap_s
         self.recorder = recorder
@@ -775,15 +807,24 @@ class TickDriver:
         self._pending.append(prepared)
         if prepared.window_row is not None:
             self._rows += 1
-            if self._rows == self.batch:
-                self._flush(out)
+        # a long stretch without windows (invalid inputs) must not pile up ticks either
+        if self._rows == self.batch or len(self._pending) >= 4 * self.batch:
+            self._flush(out)
 
-    def _flush(self, out: list[TickResult]) -> None:
+    def _flush(self, out: list[TickResult], final: bool = False) -> None:
         """Stage 2 of the pending ticks, in order, after one model call for all their windows."""
+        if self._executor is not None:
+            self._flush_overlapped(out, final)
+            return
         if not self._pending:
             return
         scored = self.pipeline.score_rows(self._rows) if self._rows else None
         pending, self._pending, self._rows = self._pending, [], 0
+        self._decide_all(pending, scored, out)
+
+    def _decide_all(
+        self, pending: list[PreparedTick], scored: np.ndarray | None, out: list[TickResult]
+    ) -> None:
         decide = self.pipeline.decide
         for prepared in pending:
             row = prepared.window_row
@@ -791,10 +832,34 @@ class TickDriver:
                 decide(prepared, scored[row] if scored is not None and row is not None else None)
             )
 
+    def _flush_overlapped(self, out: list[TickResult], final: bool) -> None:
+        pending, rows = self._pending, self._rows
+        self._pending, self._rows = [], 0
+        future = None
+        if rows:
+            windows = self.pipeline.take_rows(rows)
+            future = self._executor.submit(_predict_or_exception, self.pipeline.scorer, windows)
+        self._collect(out)  # the previous batch, scored meanwhile; its buffer is free again
+        if pending:
+            self._in_flight = (pending, future, rows)
+        if final:
+            self._collect(out)
+
+    def _collect(self, out: list[TickResult]) -> None:
+        if self._in_flight is None:
+            return
+        pending, future, rows = self._in_flight
+        self._in_flight = None
+        scored = self.pipeline.accept_scores(future.result(), rows) if future is not None else None
+        self._decide_all(pending, scored, out)
+
     def finish(self) -> list[TickResult]:
         """End of a log: the tick that closes the last frame's period."""
         results = (
             self.advance(self.last_frame_t + self.period) if self.last_frame_t is not None else []
         )
-        self._flush(results)
+        self._flush(results, final=True)
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
         return results

@@ -37,7 +37,7 @@ def signals():
     return cycle_signals(cycles=2, seed=3)
 
 
-def run(pipeline: Pipeline, frames, batch: int = 1):
+def run(pipeline: Pipeline, frames, batch: int = 1, overlap: bool = False):
     decisions, commands = [], []
     replay_frames(
         pipeline,
@@ -45,6 +45,7 @@ def run(pipeline: Pipeline, frames, batch: int = 1):
         on_decision=decisions.append,
         on_command=lambda t, i, d: commands.append((t, i, d)),
         batch=batch,
+        overlap=overlap,
     )
     return decisions, commands
 
@@ -212,11 +213,18 @@ def test_error_frames_switch_regen_off_and_are_reported_once_per_change(pipeline
     assert all(e2e.read_counter(r.command[1]) is not None for r in during)
 
 
-def test_batched_replay_gives_the_decisions_of_one_call_per_tick(model_path, signals):
+@pytest.mark.parametrize("overlap", [False, True])
+def test_batched_replay_gives_the_decisions_of_one_call_per_tick(model_path, signals, overlap):
     sig, _ = signals
-    frames = frames_from_signals(Codec(), sig)
-    single, _ = run(build_pipeline(Settings(), model_path), frames, batch=1)
-    batched, _ = run(build_pipeline(Settings(), model_path), frames, batch=64)
+    # with a gap, so batches also end in stretches without windows
+    frames = [
+        f
+        for f in frames_from_signals(Codec(), sig)
+        if not 1000.0 + 300 * P <= f.t < 1000.0 + 340 * P
+    ]
+    single, c1 = run(build_pipeline(Settings(), model_path), frames, batch=1)
+    batched, c2 = run(build_pipeline(Settings(), model_path), frames, batch=16, overlap=overlap)
+    assert c1 == c2  # the same commands, bytes and times
     assert [(d["t"], d["phase"], d["raw_phase"], d["regen"], d["fault"]) for d in single] == [
         (d["t"], d["phase"], d["raw_phase"], d["regen"], d["fault"]) for d in batched
     ]

@@ -76,6 +76,7 @@ def replay_frames(
     realtime: bool = False,
     start_t: float | None = None,
     batch: int = 1,
+    overlap: bool = False,
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.monotonic,
 ) -> ReplayStats:
@@ -86,7 +87,7 @@ def replay_frames(
     """
     from can_gateway.pipeline import TickDriver
 
-    driver = TickDriver(pipeline, batch=batch)
+    driver = TickDriver(pipeline, batch=batch, overlap=overlap)
     if start_t is not None:
         driver.start(start_t)
     stats = ReplayStats()
@@ -263,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
             on_command=tx.write if tx is not None else None,
             realtime=args.realtime,
             batch=1 if args.realtime else REPLAY_BATCH,
+            overlap=not args.realtime,
         )
     except LogFormatError as exc:
         raise CliError(str(exc)) from None
