@@ -190,19 +190,32 @@ def test_no_notify_socket_runs_the_same(tmp_path: Path, model_path: Path, machin
     assert _is_safe(machine.recorder.snapshot()[-1].values)
 
 
-def _sandbox_available() -> bool:
+SYSTEM_PYTHON = "/usr/bin/python3"  # the distribution's, with python3-seccomp
+
+
+def _sandbox_missing() -> str | None:
+    """Why the confined run cannot be built here, or None."""
     if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("setpriv"):
-        return False
-    probe = subprocess.run(["unshare", "--mount", "true"], capture_output=True)
-    return probe.returncode == 0 and mdwe_supported()
+        return "needs root, unshare and setpriv"
+    if subprocess.run(["unshare", "--mount", "true"], capture_output=True).returncode != 0:
+        return "unshare(CLONE_NEWNS) is not permitted here"
+    if not mdwe_supported():
+        return "the kernel has no PR_SET_MDWE (Linux >= 6.3)"
+    if not shutil.which("systemd-analyze"):
+        return "systemd-analyze is missing (package systemd)"
+    probe = [SYSTEM_PYTHON, "-c", "import seccomp"]
+    if not os.path.exists(SYSTEM_PYTHON) or subprocess.run(probe, capture_output=True).returncode:
+        return "python3-seccomp is missing (apt-get install python3-seccomp)"
+    return None
 
 
-@pytest.mark.skipif(
-    not _sandbox_available(), reason="needs root, unshare(CLONE_NEWNS), setpriv and PR_SET_MDWE"
-)
+@pytest.mark.skipif(_sandbox_missing() is not None, reason=str(_sandbox_missing()))
 def test_runs_confined_like_the_unit(tmp_path: Path, model_path: Path, machine: Machine) -> None:
-    """nobody, no capabilities, no_new_privs, read-only file system, private /tmp,
-    no home, MemoryDenyWriteExecute; NOTIFY_SOCKET an abstract socket ('@')."""
+    """As deploy/can-gateway.service confines it: nobody, no capabilities,
+    no_new_privs, read-only file system, private /tmp, no home,
+    MemoryDenyWriteExecute, the unit's SystemCallFilter= (EPERM) and
+    RestrictAddressFamilies= (plus AF_INET for the tests' multicast bus);
+    NOTIFY_SOCKET an abstract socket ('@'), as it reaches into the sandbox."""
     data = tmp_path / "data"
     data.mkdir()
     for name in (model_path.name, model_path.name + ".json"):
@@ -216,28 +229,41 @@ def test_runs_confined_like_the_unit(tmp_path: Path, model_path: Path, machine: 
         "env",
         f"KEEP={':'.join(keep)}",
         "sh",
-        str(ROOT / "tests" / "deploy_sandbox.sh"),
+        str(ROOT / "tests/deploy_sandbox.sh"),
         str(data),
     )
-    config_inside = Path("/mnt/config.toml")
+    mdwe = (sys.executable, "-c", MDWE_EXEC)
+    unit = ROOT / "deploy" / "can-gateway.service"
+    syscalls = (
+        SYSTEM_PYTHON,
+        str(ROOT / "tests/deploy_seccomp.py"),
+        str(unit),
+        "--allow-family",
+        "AF_INET",
+        "--",
+    )
     try:
         proc = start_service(
-            config_inside,
+            Path("/mnt/config.toml"),
             notify_socket.path,
             WATCHDOG_USEC,
-            prefix=(*sandbox, sys.executable, "-c", MDWE_EXEC),
+            prefix=(*sandbox, *mdwe, *syscalls),
         )
         try:
-            assert notify_socket.wait_for("READY=1", timeout=30.0) is not None, proc.stderr
-            time.sleep(5 * PING_S)
+            ready = notify_socket.wait_for("READY=1", timeout=30.0)
+            if ready is not None:
+                time.sleep(5 * PING_S)
         finally:
-            rc, stop_s, _, err = stop_service(proc)
+            rc, _, _, err = stop_service(proc)
+        assert ready is not None, f"no READY=1 (exit {rc}): {err[-2000:]}"
         assert rc == 0, err
         assert "Traceback" not in err
         assert "telemetry" not in err.lower()  # ORT_DISABLE_TELEMETRY from the unit
         assert notify_socket.lines().count("WATCHDOG=1") >= 3
         assert "STOPPING=1" in notify_socket.lines()
-        assert _is_safe(machine.recorder.snapshot()[-1].values)
+        commands = machine.recorder.snapshot()
+        assert len(commands) > 20
+        assert _is_safe(commands[-1].values)
     finally:
         notify_socket.close()
 
