@@ -7,7 +7,7 @@
 #   /etc/systemd/network/80-can0.link     name and TX queue of can0
 # then enables systemd-networkd and the service when systemd is running.
 #
-# Usage: deploy/install.sh [--metrics] [--no-venv] [--no-start] [--destdir DIR] [SOURCE]
+# Usage: [PYTHON=/usr/bin/python3] deploy/install.sh [--metrics] [--no-venv] [--no-start] [--destdir DIR] [SOURCE]
 #   SOURCE     checkout or wheel to install (default: this checkout)
 #   --metrics  also install the metrics extra and the metrics drop-in
 #   --no-venv  only the system files (the venv is already there, or built elsewhere)
@@ -41,11 +41,17 @@ die() { echo "[install] error: $*" >&2; exit 1; }
 [ -n "$DESTDIR" ] || [ "$(id -u)" = 0 ] || die "run as root (or stage with --destdir DIR)"
 
 if [ "$VENV" = 1 ]; then
-    command -v python3 >/dev/null || die "python3 not found (apt-get install python3 python3-venv)"
-    python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' || die "python 3.11 or newer needed"
+    # The system's interpreter: ProtectHome= hides /root and /home from the
+    # service, so a venv on a pyenv or conda python there could not start.
+    PYTHON=${PYTHON:-/usr/bin/python3}
+    [ -x "$PYTHON" ] || die "$PYTHON not found (apt-get install python3 python3-venv, or set PYTHON=)"
+    case "$(readlink -f "$PYTHON")" in
+        /root/*|/home/*) die "$PYTHON lives under a home directory, which the unit hides (ProtectHome=yes)" ;;
+    esac
+    "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))' || die "python 3.11 or newer needed"
     venv=$DESTDIR$PREFIX/venv
-    say "virtual environment $venv"
-    python3 -m venv "$venv" || die "python3 -m venv failed (apt-get install python3-venv)"
+    say "virtual environment $venv ($("$PYTHON" --version))"
+    "$PYTHON" -m venv "$venv" || die "$PYTHON -m venv failed (apt-get install python3-venv)"
     "$venv/bin/pip" install -q --upgrade pip
     spec=$SOURCE
     [ "$METRICS" = 1 ] && spec="$SOURCE[metrics]"
