@@ -12,13 +12,16 @@ the production replay path (TickDriver + Pipeline, the test suite's small ONNX
 model, an eager strategy that always asks for regeneration, so a command that
 gets through shows). For each fault it reports the time from the last valid
 frame to the first sent GW_PhaseCommand with Phase unknown and RegenEnable 0,
-the time from the first corrupted frame to it, and the time from the end of the
-fault to the first command that is not safe again (recovery).
+the time from the first corrupted frame to it (in both cases: the tick from
+which every command up to the end of the fault is safe), and the time from the
+end of the fault to the first tick whose inputs are valid again (the monitor's
+recovery samples, the feature window refilling, the supervisor's recovery).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import random
 import statistics
 import sys
@@ -47,8 +50,11 @@ class EagerStrategy:
         return EagerCommand()
 
 
-def replay(model: Path, frames: list[tuple[float, int, bytes]]) -> list[tuple[float, bool]]:
-    """(tick instant, safe) for every tick."""
+INPUT_FAULTS = {"input_timeout", "input_invalid", "starting"}
+
+
+def replay(model: Path, frames: list[tuple[float, int, bytes]]) -> list[tuple[float, bool, bool]]:
+    """(tick instant, safe, input fault) for every tick."""
     from can_gateway.config import Settings
     from can_gateway.pipeline import TickDriver
     from can_gateway.runtime import build_pipeline
@@ -65,12 +71,26 @@ def replay(model: Path, frames: list[tuple[float, int, bytes]]) -> list[tuple[fl
     for r in results:
         values = message.decode(r.command[1], decode_choices=False)
         t = round(r.decision["t"] + pipeline.period + pipeline.spec.delay_s, 6)
-        ticks.append((t, values["Phase"] == 3 and values["RegenEnable"] == 0))
+        safe = values["Phase"] == 3 and values["RegenEnable"] == 0
+        ticks.append((t, safe, r.decision["fault"] in INPUT_FAULTS))
     return ticks
 
 
-def first_after(ticks: list[tuple[float, bool]], t: float, safe: bool) -> float:
-    return next(tick for tick, s in ticks if tick > t and s == safe) - t
+def safe_from(ticks: list[tuple[float, bool, bool]], last_valid: float, end: float) -> float:
+    """Time from `last_valid` to the tick from which every command up to `end` is safe."""
+    window = [(t, safe) for t, safe, _ in ticks if last_valid < t <= end]
+    start = window[0][0]
+    for t, safe in window:
+        if not safe:
+            start = math.inf
+        elif start is math.inf:
+            start = t
+    return start - last_valid
+
+
+def inputs_back(ticks: list[tuple[float, bool, bool]], end: float) -> float:
+    """Time from the end of a fault to the first tick whose inputs are valid again."""
+    return next(t for t, _, input_fault in ticks if t > end and not input_fault) - end
 
 
 def measure(model: Path, seed: int, gaps: int, kind: str, shift_s: float) -> list[dict[str, Any]]:
@@ -121,12 +141,12 @@ def measure(model: Path, seed: int, gaps: int, kind: str, shift_s: float) -> lis
         valid = min(last_valid[k][m] for m in which)
         row = {
             "which": "+".join(m.removeprefix("WL_") for m in which),
-            "from_last_valid": first_after(ticks, valid, True),
-            "recovery": first_after(ticks, end, False),
+            "from_last_valid": safe_from(ticks, valid, end),
+            "recovery": inputs_back(ticks, end),
         }
         bad = first_bad[k]
         if bad is not None:
-            row["from_first_bad"] = first_after(ticks, bad, True)
+            row["from_first_bad"] = safe_from(ticks, bad, end)
         rows.append(row)
     return rows
 
@@ -171,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"  first corrupted frame -> safe command:   {summary([r['from_first_bad'] for r in rows])}"
                 )
             print(
-                f"  end of fault -> commands again (recovery): {summary([r['recovery'] for r in rows])}"
+                f"  end of fault -> inputs valid again:      {summary([r['recovery'] for r in rows])}"
             )
     print(f"worst last valid frame -> safe command: {worst * 1e3:.1f} ms (limit 100 ms)")
     return 0 if worst <= 0.1 else 1
