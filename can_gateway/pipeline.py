@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
@@ -27,7 +27,6 @@ import numpy as np
 from can_gateway.adapters.codec import Codec, Decoded, Rejected, RejectReason
 from can_gateway.adapters.fast_codec import FastCodec
 from can_gateway.config import Settings
-from can_gateway.core import e2e
 from can_gateway.core.features import FeatureSpec, StreamingFeatures
 from can_gateway.core.signals import (
     COMMAND_MESSAGE,
@@ -112,85 +111,12 @@ def error_frame_kind(can_id: int, data: bytes | bytearray) -> str:
     return "error_frame"
 
 
-# --------------------------------------------------------------------------- input monitor
-@dataclass(frozen=True, slots=True)
-class _Verdict:
-    reason: str
-    accepted: bool
-    message: str | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class _Sample:
-    values: dict[str, float] | None
-    valid: bool
-    fault: str | None
-
-
-class MinimalInputMonitor:
-    """Stand-in with the shape of can_gateway.core.monitor.InputMonitor, used when that is absent.
-
-    A message is valid for `timeout_s` after its last accepted frame; a repeated
-    counter is rejected; after any invalid sample, `recovery_samples`
-    consecutive valid samples are needed before the inputs count as valid.
-    """
-
-    def __init__(
-        self, message_names: tuple[str, ...], timeout_s: float = 0.06, recovery_samples: int = 3
-    ) -> None:
-        self.message_names = message_names
-        self.timeout_s = timeout_s
-        self.recovery_samples = recovery_samples
-        self._last_t: dict[str, float] = {}
-        self._last_counter: dict[str, int] = {}
-        self._values: dict[str, float] = {}
-        self._bus_error_t = -math.inf
-        self._good_run = 0
-
-    def on_frame(self, t: float, message: str | None, result: Decoded | Rejected) -> _Verdict:
-        if isinstance(result, Rejected):
-            if result.reason is RejectReason.ERROR_FRAME:
-                self._bus_error_t = t
-            return _Verdict(result.reason.value, False, message)
-        name = result.message
-        previous = self._last_counter.get(name)
-        if previous is not None and e2e.counter_delta(previous, result.counter) == 0:
-            return _Verdict("repeated", False, name)
-        self._last_counter[name] = result.counter
-        self._last_t[name] = t
-        self._values.update(result.values)
-        return _Verdict("ok", True, name)
-
-    def sample(self, t: float) -> _Sample:
-        fault = None
-        if t - self._bus_error_t <= 0.1:
-            fault = "bus_fault"
-        for name in self.message_names:
-            last = self._last_t.get(name)
-            if last is None:
-                fault = fault or "starting"
-            elif t - last > self.timeout_s + 1e-9:
-                fault = fault or "input_timeout"
-        if fault is not None:
-            self._good_run = 0
-            return _Sample(None, False, fault)
-        self._good_run += 1
-        if self._good_run < self.recovery_samples:
-            return _Sample(None, False, "input_invalid")
-        return _Sample(dict(self._values), True, None)
-
-    def counters(self) -> dict[str, int]:
-        return {}
-
-
+# --------------------------------------------------------------------------- parts
 def _make_monitor(settings: Settings) -> Any:
+    """The safety engineer's E2E / timeout / plausibility monitor, from the gateway settings."""
+    from can_gateway.core import monitor
+
     period = settings.gateway.tick_period_s
-    try:
-        from can_gateway.core import monitor  # the safety engineer's E2E monitor
-    except ImportError:
-        return MinimalInputMonitor(
-            MACHINE_MESSAGES, settings.gateway.input_timeout_s, settings.gateway.recovery_samples
-        )
     # Hand over only the settings this version of the monitor knows.
     wanted: dict[str, Any] = {
         "timeout_s": settings.gateway.input_timeout_s,
@@ -203,43 +129,9 @@ def _make_monitor(settings: Settings) -> Any:
     return monitor.InputMonitor(monitor.default_message_specs(), config)
 
 
-class _MinimalStrategy:
-    """Issue 4's floor, used only when can_gateway.core.strategy is absent: regenerate while
-    decelerating forward in travel with a loaded bucket."""
-
-    def step(
-        self,
-        t: float,
-        supervised: Any,
-        speed_kmh: float,
-        accel_mps2: float,
-        boom_dp_bar: float,
-        direction: Direction,
-        inputs_valid: bool,
-    ) -> Any:
-        enable = (
-            inputs_valid
-            and supervised.phase == Phase.TRAVEL
-            and direction == Direction.FORWARD
-            and speed_kmh > 3.0
-            and accel_mps2 < -0.3
-            and boom_dp_bar > 60.0
-        )
-        return _RegenCommand(enable, 50.0 if enable else 0.0, "minimal")
-
-
-@dataclass(frozen=True, slots=True)
-class _RegenCommand:
-    enable: bool
-    power_limit_kw: float
-    reason: str
-
-
 def _make_strategy() -> Any:
-    try:
-        from can_gateway.core.strategy import RegenStrategy, StrategyConfig
-    except ImportError:
-        return _MinimalStrategy()
+    from can_gateway.core.strategy import RegenStrategy, StrategyConfig
+
     return RegenStrategy(StrategyConfig())
 
 
@@ -369,7 +261,6 @@ class Pipeline:
         self._accel_alpha = spec.alpha
         self._bus_fault_until = -math.inf
         self._bus_fault_kind: str | None = None
-        self._last_phase: str | None = None
         self.last_decision: dict[str, Any] | None = None
         self._now = 0.0
 
@@ -653,9 +544,6 @@ class Pipeline:
         events, self.events = self.events, []
         return events
 
-    def input_signal_messages(self) -> dict[str, str]:
-        return dict(SIGNAL_MESSAGE)
-
 
 # --------------------------------------------------------------------------- tick grid
 _NO_RESULTS: list[TickResult] = []  # shared, never appended to
@@ -795,9 +683,6 @@ class TickDriver:
             self._k += 1
             self._tick(t, out)
         return out
-
-    def iter_advance(self, now: float) -> Iterator[TickResult]:
-        yield from self.advance(now)
 
     def _tick(self, t: float, out: list[TickResult]) -> None:
         if self.batch == 1:

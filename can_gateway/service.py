@@ -373,7 +373,11 @@ class GatewayService:
                     self._drop("bus_error")
                     self._bus_failed(exc)
                     return False
-                raise
+                # A driver raising something else: count it, say it once, keep ticking.
+                if "send_error" not in self.tx_drops:
+                    self.log.error("send failed", error=f"{type(exc).__name__}: {exc}")
+                self._drop("send_error")
+                return False
             if self.metrics is not None:
                 self.metrics.frames_out.inc()
             return True
