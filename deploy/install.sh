@@ -62,6 +62,8 @@ if [ "$VENV" = 1 ]; then
     # service), so compile once here, or every start pays for it.
     "$venv/bin/python" -m compileall -q "$venv/lib" >/dev/null || true
     "$venv/bin/can-gateway" --version
+    # The unit's Documentation= points here.
+    if [ -f "$SOURCE/README.md" ]; then install -m 0644 "$SOURCE/README.md" "$DESTDIR$PREFIX/README.md"; fi
 fi
 
 say "systemd unit, config, network files under ${DESTDIR:-/}"

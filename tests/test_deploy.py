@@ -255,3 +255,47 @@ def test_check_unit_fails_a_weakly_hardened_unit(tmp_path: Path) -> None:
     )
     assert result.returncode != 0
     assert re.search(r"exposure [0-9.]+ > 2\.0", result.stderr)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not Path("/usr/bin/python3").exists(), reason="needs the system's /usr/bin/python3"
+)
+def test_install_builds_a_venv_that_finds_its_dbc_and_model_outside_the_checkout(
+    tmp_path: Path,
+) -> None:
+    """The real thing (pip from the package index, ~1 min): a non-editable venv
+    under <destdir>/opt whose service loads the DBC and the shipped model from
+    venv/share/can-gateway, started from / with the unit's environment."""
+    stage = tmp_path / "stage"
+    result = subprocess.run(
+        ["bash", str(DEPLOY / "install.sh"), "--destdir", str(stage)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    venv = stage / "opt/can-gateway/venv"
+    share = venv / "share/can-gateway"
+    assert (share / "dbc/wheel_loader.dbc").is_file()
+    assert sorted(p.name for p in (share / "models").glob("*.onnx"))
+    assert not list(venv.glob("lib/python3*/site-packages/torch"))  # the runtime never needs torch
+    code = (
+        "import sys; import can_gateway.paths as p; from can_gateway.config import load_settings;"
+        "from can_gateway.runtime import build_pipeline;"
+        "build_pipeline(load_settings(sys.argv[1], environ={}));"
+        "print(p.default_dbc()); print(p.default_model())"
+    )
+    env = {"PATH": "/usr/bin:/bin", "ORT_DISABLE_TELEMETRY": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+    config = stage / "etc/can-gateway/config.toml"
+    run = subprocess.run(
+        [str(venv / "bin/python"), "-c", code, str(config)],
+        cwd="/",
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    dbc, model = run.stdout.split()
+    assert dbc.startswith(str(share)) and model.startswith(str(share))
