@@ -238,7 +238,12 @@ def test_pauses_redigs_and_a_cycle_not_beginning_with_loading() -> None:
     "bad",
     [
         dict(cycles=0),
+        dict(cycles=2.5),
+        dict(seed=-1),
         dict(drivers=["nobody"]),
+        dict(site="moon"),
+        dict(label_noise=float("nan")),
+        dict(angle_deg=200.0),
         dict(material="mud"),
         dict(label_noise=1.5),
         dict(distance_m=1.0),

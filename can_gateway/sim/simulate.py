@@ -143,8 +143,8 @@ def _check_args(
     distance_m: float | None,
     angle_deg: float | None,
 ) -> tuple[str, ...]:
-    if cycles < 1:
-        raise ValueError(f"cycles must be >= 1, got {cycles}")
+    if not isinstance(cycles, int | np.integer) or cycles < 1:
+        raise ValueError(f"cycles must be an integer >= 1, got {cycles!r}")
     if isinstance(drivers, str):
         drivers = (drivers,)
     chosen = tuple(drivers) if drivers else DRIVER_PROFILES
