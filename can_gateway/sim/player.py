@@ -1,8 +1,8 @@
 """MachinePlayer: the simulated machine on a python-can bus, in real time.
 
 A background thread sends WL_Hydraulics and WL_Drive every 20 ms (divided by
-`speed`), encoded through the Codec, with counters that keep running across
-results, so a receiver sees one endless, well-formed machine. The source is a
+`speed`), ~1 ms and ~6 ms after each sample instant as in the bus log, encoded
+through the Codec, with counters that keep running across results, so a receiver sees one endless, well-formed machine. The source is a
 SimulationResult (played once, or looped) or any iterable of them, e.g.
 `endless_cycles(seed)`. Deadlines are absolute (no drift from sleep
 overshoot); a late sender catches up rather than stretching time.
@@ -124,43 +124,45 @@ class MachinePlayer:
         from can_gateway.sim.buslog import frames
 
         period = SAMPLE_PERIOD_S / self.speed
-        next_deadline = time.monotonic()
+        sample_deadline = time.monotonic()
         try:
             for result in self._results():
-                batch: list[tuple[float, int, bytes]] = []
-                for frame in frames(result, codec=self.codec, counters=self.counters):
-                    batch.append(frame)
-                    if len(batch) < 2:
-                        continue
-                    delay = next_deadline - time.monotonic()
+                # each frame leaves at its sample's deadline plus its ECU offset (and jitter),
+                # as stamped in the bus log: hydraulics ~1 ms, drive ~6 ms after the sample
+                for i, (stamp, can_id, encoded) in enumerate(
+                    frames(result, codec=self.codec, counters=self.counters)
+                ):
+                    k, second = divmod(i, 2)
+                    deadline = sample_deadline + (stamp - float(result.t[k])) / self.speed
+                    delay = deadline - time.monotonic()
                     if delay > 0 and self._stop.wait(delay):
                         return
                     if self._stop.is_set():
                         return
-                    for _, can_id, encoded in batch:
-                        data = (
-                            encoded if self.frame_hook is None else self.frame_hook(can_id, encoded)
-                        )
-                        if data is None:
-                            self.frames_dropped += 1
-                            continue
-                        msg = can.Message(
-                            timestamp=time.time(),
-                            arbitration_id=can_id,
-                            is_extended_id=True,
-                            data=data,
-                            channel=self.channel,
-                        )
-                        try:
-                            self.bus.send(msg)
-                            self.frames_sent += 1
-                        except can.CanError:
-                            self.send_errors += 1
-                    self.samples_sent += 1
-                    batch.clear()
-                    next_deadline += period
-                    # far behind (machine suspended, debugger): resynchronise instead of bursting
-                    if time.monotonic() - next_deadline > 10 * period:
-                        next_deadline = time.monotonic()
+                    self._send(can, can_id, encoded)
+                    if second:
+                        self.samples_sent += 1
+                        sample_deadline += period
+                        # far behind (machine suspended, debugger): resynchronise, no burst
+                        if time.monotonic() - sample_deadline > 10 * period:
+                            sample_deadline = time.monotonic()
         finally:
             self.finished.set()
+
+    def _send(self, can: Any, can_id: int, encoded: bytes) -> None:
+        data = encoded if self.frame_hook is None else self.frame_hook(can_id, encoded)
+        if data is None:
+            self.frames_dropped += 1
+            return
+        msg = can.Message(
+            timestamp=time.time(),
+            arbitration_id=can_id,
+            is_extended_id=True,
+            data=data,
+            channel=self.channel,
+        )
+        try:
+            self.bus.send(msg)
+            self.frames_sent += 1
+        except can.CanError:
+            self.send_errors += 1
