@@ -586,6 +586,12 @@ def sensitivity(models: list[Any], cycles: int, seed: int) -> dict[str, Any]:
         # Phase accuracy of the decisions on the held-out truth (about sample_t).
         idx = np.clip(np.searchsorted(sim.t, d_t - 0.01), 0, len(sim.t) - 1)
         accuracy = float(np.mean(d_phase == truth[idx])) if len(d_t) else 0.0
+        in_loaded_travel = loaded_travel[idx]
+        errors_loaded = (
+            float(np.mean(d_phase[in_loaded_travel] != truth[idx][in_loaded_travel]))
+            if in_loaded_travel.any()
+            else 0.0
+        )
         sidecar = _sidecar(path)
         out_models.append(
             {
@@ -595,6 +601,10 @@ def sensitivity(models: list[Any], cycles: int, seed: int) -> dict[str, Any]:
                 "window": pipeline.spec.window,
                 "delay_s": round(delay, 3),
                 "heldout_phase_accuracy": round(accuracy, 4),
+                "phase_error_share_in_loaded_travel": round(errors_loaded, 4),
+                "regen_samples": int(model_regen.sum()),
+                "regen_samples_oracle": int(oracle_regen.sum()),
+                "regen_samples_differing": int((model_regen != oracle_regen).sum()),
                 "vs_oracle": _cost_dict(vs_oracle),
                 "vs_loaded_travel": _cost_dict(vs_ideal),
                 "false_regen_outside_loaded_travel_s": round(
