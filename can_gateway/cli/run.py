@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import threading
 from pathlib import Path
 
 HELP = "the gateway service: frames in, phase and regeneration commands out, at 50 Hz"
@@ -54,9 +57,26 @@ def run(args: argparse.Namespace) -> int:
     log = configure_logging(settings.log.level, settings.log.format)
     try:
         service = build_service(settings, log=log)
-        return asyncio.run(service.run())
+        status = asyncio.run(service.run())
     except (StartupError, BusConfigError) as exc:
         log.error("cannot start", error=str(exc))
         raise CliError(str(exc)) from None
     except KeyboardInterrupt:
-        return 0
+        status = 0
+    if _started_as_the_command():
+        # The safe command is out, the bus closed, STOPPING=1 sent: nothing is left to do.
+        # Interpreter finalisation (onnxruntime, numpy, cantools) can take over a second on
+        # a loaded edge box, and the contract is an exit within 1 s of SIGTERM.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _started_as_the_command() -> bool:
+    """True in the `can-gateway` / `python -m can_gateway` process, not when main() is called in-process."""
+    argv0 = os.path.basename(sys.argv[0]) if sys.argv else ""
+    return (
+        argv0 in ("can-gateway", "__main__.py")
+        and threading.current_thread() is threading.main_thread()
+    )
