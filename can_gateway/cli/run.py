@@ -75,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _started_as_the_command() -> bool:
     """True in the `can-gateway` / `python -m can_gateway` process, not when main() is called in-process."""
-    argv0 = os.path.basename(sys.argv[0]) if sys.argv else ""
-    return (
-        argv0 in ("can-gateway", "__main__.py")
-        and threading.current_thread() is threading.main_thread()
+    argv0 = os.path.normpath(sys.argv[0]) if sys.argv else ""
+    command = os.path.basename(argv0) == "can-gateway" or argv0.endswith(
+        os.path.join("can_gateway", "__main__.py")
     )
+    return command and threading.current_thread() is threading.main_thread()
