@@ -116,13 +116,36 @@ def test_no_regeneration_after_unloading_or_a_broken_cycle() -> None:
     cmds = d.steps(50, phase=T)
     assert not any(c.enable for c in cmds)
     assert cmds[-1].reason == RegenReason.NOT_AFTER_LOADING
-    # Loading -> UNKNOWN -> travel: the cycle is no longer known to be loaded.
+    # Loading -> UNKNOWN for min_work_phase_s -> travel: no longer known to be loaded.
+    n_work = round(StrategyConfig().min_work_phase_s / DT)
     d = Drive()
     d.steps(100, phase=L, speed_kmh=0.0)
-    d.steps(10, phase=X)
+    d.steps(n_work + 1, phase=X)
     cmds = d.steps(50, phase=T)
     assert not any(c.enable for c in cmds)
     assert cmds[-1].reason == RegenReason.NOT_AFTER_LOADING
+    # A loading too short to count does not start a loaded travel either.
+    d = Drive()
+    d.steps(100, phase=U, speed_kmh=0.0)
+    d.steps(n_work - 1, phase=L, speed_kmh=0.0)
+    cmds = d.steps(50, phase=T)
+    assert not any(c.enable for c in cmds)
+
+
+@pytest.mark.parametrize("excursion", [X, U, L])
+def test_a_short_excursion_does_not_end_the_loaded_travel(excursion: Phase) -> None:
+    n_work = round(StrategyConfig().min_work_phase_s / DT)
+    d = regenerating()
+    cmds = d.steps(n_work - 1, phase=excursion)  # e.g. a false unloading, a brief fault
+    assert not any(c.enable for c in cmds)  # off at once while it lasts
+    cmds = d.steps(50)
+    assert cmds[0].reason == RegenReason.PHASE_CHANGED
+    assert cmds[-1].enable  # back on after the toggle interval
+    # The same excursion lasting min_work_phase_s does end it (or, for loading, restarts it).
+    d = regenerating()
+    d.steps(n_work + 1, phase=excursion, speed_kmh=0.0)
+    cmds = d.steps(50)
+    assert cmds[-1].enable == (excursion == L)
 
 
 @pytest.mark.parametrize(

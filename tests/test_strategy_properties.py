@@ -39,7 +39,7 @@ class Sample:
 
 run = st.fixed_dictionaries(
     {
-        "n": st.integers(1, 40),
+        "n": st.integers(1, 80),
         "phase": st.sampled_from([Phase.TRAVEL] * 4 + [Phase.LOADING] * 2 + list(Phase)),
         "confidence": st.sampled_from([0.95] * 6 + [0.7, 0.69, 0.3]),
         "fault": st.sampled_from([None] * 10 + [FaultCode.LOW_CONFIDENCE]),
@@ -108,11 +108,19 @@ def test_strategy_properties(samples: list[Sample]) -> None:
     last_toggle: float | None = None  # None: no toggle yet, or the clock restarted
     clock_restarted = False
     last_work: Phase | None = None
+    run_phase: Phase | None = None
+    run_start = 0.0
     for s, c in zip(samples, out, strict=True):
         p = s.phase
         time_ok = math.isfinite(s.t) and (last_t is None or s.t >= last_t)
-        if p.phase != Phase.TRAVEL:
-            last_work = p.phase
+        # The cycle's work phase: the last non-travel run that lasted min_work_phase_s.
+        if not time_ok or p.phase == Phase.TRAVEL:
+            run_phase = None
+        else:
+            if p.phase != run_phase:
+                run_phase, run_start = p.phase, s.t
+            if s.t - run_start >= CFG.min_work_phase_s:
+                last_work = p.phase
         # Well-formed command; power only while enabled, within [0, max].
         assert c.reason in set(RegenReason)
         assert c.enable == (c.reason in (RegenReason.REGENERATING, RegenReason.HELD_ON))

@@ -12,7 +12,7 @@ first that fails is the command's `reason`):
 
     inputs valid, time finite and not going back   -> else inputs_invalid / time_fault
     phase known, unchanged this sample, TRAVEL      -> else phase_unknown / phase_changed / not_travel
-    the last non-travel phase was LOADING           -> else not_after_loading (UNKNOWN breaks it)
+    the cycle's last work phase was LOADING         -> else not_after_loading
     supervisor reports no fault, confidence >= min  -> else phase_fault / low_confidence
     not reversing, selector FORWARD, speed > min    -> else reversing / not_forward / standing
     loaded bucket (boom pressure >= threshold)      -> else bucket_empty
@@ -23,6 +23,14 @@ The last two are comfort reasons (they chatter with noise near their
 thresholds): RegenEnable follows them only if the previous toggle is at least
 `min_toggle_interval_s` old. Switching on always needs that interval too, so
 RegenEnable toggles at most once per interval, except for a safety off.
+
+The cycle's last work phase is the last non-travel phase (UNKNOWN included)
+that lasted `min_work_phase_s` without a break. A shorter excursion -- a false
+unloading for a few hundred ms in the middle of the loaded travel, a brief input
+fault -- neither ends the loaded travel nor starts one; a genuine loading or
+unloading lasts well over a second (>= 1.5 s in the simulated cycles). This is
+safe because regeneration also needs a loaded bucket: a missed short unloading
+leaves the boom pressure low. With 0 every non-travel sample counts.
 """
 
 from __future__ import annotations
@@ -86,6 +94,7 @@ class StrategyConfig:
     decel_threshold_mps2: float = 0.3  # decelerating when accel <= -this
     min_confidence: float = 0.7
     min_toggle_interval_s: float = 0.5  # least time between RegenEnable toggles (safety off exempt)
+    min_work_phase_s: float = 1.0  # a shorter non-travel phase does not change the cycle
     loaded_boom_dp_bar: float = 80.0
     max_regen_power_kw: float = 80.0  # the boom pump's rating (core.energy.MachineParams)
     loaded_mass_kg: float = LOADED_MASS_KG
@@ -97,6 +106,7 @@ class StrategyConfig:
             "decel_threshold_mps2": self.decel_threshold_mps2 >= 0,
             "min_confidence": 0 <= self.min_confidence <= 1,
             "min_toggle_interval_s": self.min_toggle_interval_s >= 0,
+            "min_work_phase_s": self.min_work_phase_s >= 0,
             "max_regen_power_kw": self.max_regen_power_kw >= 0,
             "loaded_mass_kg": self.loaded_mass_kg > 0,
             "chain_efficiency": 0 <= self.chain_efficiency <= 1,
@@ -168,7 +178,9 @@ class RegenStrategy:
         self._last_t: float | None = None
         self._last_toggle_t: float | None = None  # None: no toggle yet, switching on is free
         self._restart_toggle_clock = False  # after a time fault: the next good t starts it
-        self._last_work_phase: Phase | None = None  # last non-travel phase (UNKNOWN included)
+        self._last_work_phase: Phase | None = None  # see the module docs
+        self._run_phase: Phase | None = None  # current run of one non-travel phase
+        self._run_start = 0.0
 
     def step(
         self,
@@ -187,6 +199,7 @@ class RegenStrategy:
             # Off at once; accept the new clock, and the toggle interval restarts on it.
             self.enabled = False
             self._restart_toggle_clock = True
+            self._run_phase = None  # its start is on the old clock
             if _finite(t):
                 self._last_t = t
             return RegenCommand(False, 0.0, reason)
@@ -227,8 +240,7 @@ class RegenStrategy:
         if not _finite(t) or (self._last_t is not None and t < self._last_t):
             return RegenReason.TIME_FAULT
         current = phase.phase
-        if current != Phase.TRAVEL:
-            self._last_work_phase = current
+        self._track_work_phase(t, current)
         numbers = (speed_kmh, accel_mps2, boom_dp_bar, phase.confidence)
         if not inputs_valid or not all(_finite(x) for x in numbers):
             return RegenReason.INPUTS_INVALID
@@ -255,6 +267,15 @@ class RegenStrategy:
         if accel_mps2 > -cfg.decel_threshold_mps2:
             return RegenReason.NOT_DECELERATING
         return None
+
+    def _track_work_phase(self, t: float, current: Phase) -> None:
+        if current == Phase.TRAVEL:
+            self._run_phase = None
+            return
+        if current != self._run_phase:
+            self._run_phase, self._run_start = current, t
+        if t - self._run_start >= self.config.min_work_phase_s:
+            self._last_work_phase = current
 
     def _set(self, enable: bool, t: float) -> None:
         if enable == self.enabled:
