@@ -183,6 +183,7 @@ class StreamingFeatures:
         self._inv_std = 1.0 / np.asarray(spec.normaliser.std, dtype=np.float64)
         self._state = np.zeros(n)
         self._row = np.zeros(n)
+        self._tmp = np.zeros(n)
         self._buf = np.zeros((2 * spec.window, n), dtype=np.float32)
         self._pos = 0
         self.count = 0  # samples since the last reset
@@ -197,12 +198,16 @@ class StreamingFeatures:
         row = self._row
         row[:] = sample
         row[DIRECTION_INDEX] = direction_feature(float(sample[DIRECTION_INDEX]))
+        state, normed = self._state, self._tmp
         if self.count == 0:
-            self._state[:] = row
-        else:
-            self._state += self._alpha * (row - self._state)
+            state[:] = row
+        else:  # state += alpha * (row - state), into preallocated arrays
+            np.subtract(row, state, out=normed)
+            np.multiply(self._alpha, normed, out=normed)
+            np.add(state, normed, out=state)
         w = self.spec.window
-        normed = (self._state - self._mean) * self._inv_std
+        np.subtract(state, self._mean, out=normed)
+        np.multiply(normed, self._inv_std, out=normed)
         self._buf[self._pos] = normed
         self._buf[self._pos + w] = normed
         self._pos = (self._pos + 1) % w
