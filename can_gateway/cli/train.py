@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -60,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=Path("models"), help="directory for the checkpoint and export"
     )
     parser.add_argument("--name", default=None, help="model name (default ARCH_wWINDOW)")
+    parser.add_argument(
+        "--init-from", type=Path, default=None, help="continue training from this checkpoint"
+    )
     parser.add_argument("--no-export", action="store_true", help="write the checkpoint only")
     parser.add_argument("--cache-dir", type=Path, default=None, help="simulated data cache")
     parser.add_argument(
@@ -76,6 +80,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2, help="parallel runs for --matrix")
     parser.add_argument(
         "--budget-scale", type=float, default=1.0, help="scale the matrix's per-run CPU budgets"
+    )
+    parser.add_argument(
+        "--deadline-min",
+        type=float,
+        default=None,
+        help="end the whole matrix within this many minutes",
     )
     parser.add_argument("--smoke", action="store_true", help="tiny data and 2 epochs (CI)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -137,11 +147,15 @@ def _run_matrix(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
         lr=args.lr,
         lookahead=args.lookahead,
         seed=args.train_seed,
+        deadline_unix=None if args.deadline_min is None else time.time() + 60 * args.deadline_min,
     )
     results = run_matrix(
         jobs, args.reports, workers=max(1, min(args.workers, 2)), progress=not args.quiet
     )
     for r in results:
+        if "skipped" in r:
+            print(f"{r['name']:<20} not run: {r['skipped']}")
+            continue
         c = r["metrics"]["combined"]
         print(
             f"{r['name']:<20} params {r['parameters']:>6}  acc {100 * c['accuracy']:6.2f} %  "
@@ -152,6 +166,7 @@ def _run_matrix(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
 
 
 def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epochs: int) -> int:
+    from can_gateway.cli import CliError
     from can_gateway.train.dataset import build_split, load_recordings
     from can_gateway.train.export import export_bundle, save_checkpoint
     from can_gateway.train.fit import TrainConfig, train_model
@@ -168,7 +183,20 @@ def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
         seed=args.train_seed,
         threads=args.threads,
     )
-    res = train_model(mcfg, split.train, split.val, tcfg, progress=not args.quiet)
+    init_state, previous = None, None
+    if args.init_from is not None:
+        from can_gateway.train.export import load_checkpoint
+
+        if not args.init_from.is_file():
+            raise CliError(f"checkpoint {args.init_from} does not exist")
+        model, prev_cfg, _, ckpt = load_checkpoint(args.init_from)
+        if prev_cfg != mcfg:
+            raise CliError(f"{args.init_from} has another architecture or window than this run")
+        # Only the weights are reused as a starting point: features and statistics are this run's.
+        init_state, previous = model.state_dict(), ckpt.get("training")
+    res = train_model(
+        mcfg, split.train, split.val, tcfg, progress=not args.quiet, init_state=init_state
+    )
     metrics, _ = evaluate_tests(res.model, split)
     training = {
         "data": split.description,
@@ -177,8 +205,19 @@ def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
         "best_epoch": res.best_epoch,
         "stop_reason": res.stop_reason,
         "seconds": round(res.seconds, 1),
+        "cpu_seconds": round(res.cpu_seconds, 1),
         "history": res.history,
     }
+    if previous is not None:
+        training["continued_from"] = {
+            "checkpoint": args.init_from.name,
+            "epochs_run": previous.get("epochs_run"),
+            "best_epoch": previous.get("best_epoch"),
+            "train_config": previous.get("train_config"),
+            "seconds": previous.get("seconds"),
+            "cpu_seconds": previous.get("cpu_seconds"),
+            "history": previous.get("history"),
+        }
     name = args.name or f"{args.arch}_w{args.window}"
     ckpt = save_checkpoint(
         args.out / f"{name}.ckpt", res.model, mcfg, split.spec, training, metrics

@@ -132,6 +132,7 @@ class DataConfig:
     def describe(self) -> dict[str, Any]:
         return {
             "source": "can_gateway.sim.simulate (physical wheel-loader + driver simulator, 50 Hz)",
+            "simulator_fingerprint": simulator_fingerprint(),
             "pool": {
                 "cycles": self.pool_cycles,
                 "seed": self.seed,

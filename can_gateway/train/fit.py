@@ -37,6 +37,7 @@ class TrainConfig:
     max_epochs: int = 40
     patience: int = 5  # epochs without a better validation cost before stopping
     time_budget_s: float | None = None  # CPU seconds of this process
+    deadline_unix: float | None = None  # wall-clock time (time.time()) by which the run must end
     seed: int = 0
     class_weights: tuple[float, float, float] = CLASS_WEIGHTS
     val_stride: int = 2  # validation cost on every n-th window (neighbours are near copies)
@@ -89,10 +90,14 @@ def train_model(
     progress: bool = True,
     position: int = 0,
     label: str = "",
+    init_state: dict[str, Any] | None = None,
 ) -> TrainResult:
+    """Train from scratch, or continue from `init_state` (a state_dict of the same architecture)."""
     torch.set_num_threads(max(1, min(cfg.threads, 2)))
     seed_everything(cfg.seed)
     model = build_model(model_cfg)
+    if init_state is not None:
+        model.load_state_dict(init_state)
     loss_fn = nn.CrossEntropyLoss(weight=torch.tensor(cfg.class_weights, dtype=torch.float32))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
@@ -151,6 +156,9 @@ def train_model(
             or elapsed + elapsed / epoch > 3 * cfg.time_budget_s
         ):
             result.stop_reason = f"budget {cfg.time_budget_s:.0f} CPU s"
+            break
+        if cfg.deadline_unix is not None and time.time() + elapsed / epoch > cfg.deadline_unix:
+            result.stop_reason = "deadline of the whole matrix"
             break
     if bar is not None:
         bar.close()

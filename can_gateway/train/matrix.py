@@ -48,6 +48,7 @@ class Job:
     lr: float
     lookahead: int
     seed: int
+    deadline_unix: float | None = None
 
     @property
     def name(self) -> str:
@@ -88,6 +89,13 @@ def run_job(job: Job, progress: bool = True) -> dict[str, Any]:
     from can_gateway.train.fit import TrainConfig, train_model
     from can_gateway.train.models import ModelConfig
 
+    if job.deadline_unix is not None and time.time() > job.deadline_unix - 60:
+        return {
+            "name": job.name,
+            "arch": job.arch,
+            "window": job.window,
+            "skipped": "matrix deadline reached",
+        }
     key = (job.window, job.lookahead)
     if key not in _SPLITS:
         recs = load_recordings(job.data, Path(job.cache_dir))
@@ -101,6 +109,7 @@ def run_job(job: Job, progress: bool = True) -> dict[str, Any]:
         time_budget_s=job.time_budget_s,
         seed=job.seed,
         threads=1,
+        deadline_unix=job.deadline_unix,
     )
     res = train_model(
         mcfg, data.train, data.val, tcfg, progress=progress, position=_SLOT + 1, label=job.name
@@ -148,6 +157,7 @@ def matrix_jobs(
     lr: float,
     lookahead: int,
     seed: int,
+    deadline_unix: float | None = None,
 ) -> list[Job]:
     pairs = [(a, w) for a in CRDNN_ARCHS for w in WINDOWS] + [("dnn", w) for w in WINDOWS]
     # The shipped w25 models first (the gateway needs them early), then longest first.
@@ -165,6 +175,7 @@ def matrix_jobs(
             lr,
             lookahead,
             seed,
+            deadline_unix,
         )
         for a, w in pairs
     ]
@@ -215,9 +226,19 @@ def _pct(v: float) -> str:
 def write_report(reports_dir: Path, results: list[dict[str, Any]], job: Job, wall_s: float) -> None:
     reports_dir.mkdir(parents=True, exist_ok=True)
     (reports_dir / "matrix.partial.json").unlink(missing_ok=True)
+    skipped = [r for r in results if "skipped" in r]
+    results = [r for r in results if "skipped" not in r]
     data_desc = json.loads(json.dumps(asdict(job.data)))
     (reports_dir / "matrix.json").write_text(
-        json.dumps({"data": data_desc, "wall_seconds": round(wall_s, 1), "runs": results}, indent=1)
+        json.dumps(
+            {
+                "data": data_desc,
+                "wall_seconds": round(wall_s, 1),
+                "runs": results,
+                "skipped": skipped,
+            },
+            indent=1,
+        )
         + "\n"
     )
     lines = [
@@ -246,6 +267,8 @@ def write_report(reports_dir: Path, results: list[dict[str, Any]], job: Job, wal
             f"{c['f1_macro']:.4f} | {c['loading_unloading_confusions']} | {r['epochs_run']} ({r['best_epoch']}) | "
             f"{r['cpu_seconds']:.0f} | {r['seconds']:.0f} | {r['stop_reason']} |"
         )
+    for r in skipped:
+        lines.append(f"| {r['name']} | not run: {r['skipped']} |")
     lines += [
         "",
         "## Confusion matrices (all test windows; rows truth, columns predicted: travel, loading, unloading)",
@@ -276,6 +299,8 @@ def plot_figures(reports_dir: Path, results: list[dict[str, Any]]) -> None:
     import matplotlib.pyplot as plt
 
     n = len(results)
+    if n == 0:
+        return
     cols = 4 if n > 4 else n
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
