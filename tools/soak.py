@@ -95,6 +95,8 @@ class MachineStream:
                 self.frames += 1
                 if rate and rng.random() < rate:
                     kind = rng.choice(("drop", "bitflip", "repeat"))
+                    if kind == "repeat" and can_id not in previous:
+                        kind = "drop"  # nothing to repeat yet at the start of a chunk
                     self.faults[kind] += 1
                     if kind == "drop":
                         continue
@@ -102,7 +104,7 @@ class MachineStream:
                         flipped = bytearray(data)
                         flipped[rng.randrange(8)] ^= 1 << rng.randrange(8)
                         data = bytes(flipped)
-                    elif can_id in previous:
+                    else:
                         yield t, can_id, previous[can_id], True, False, False
                         continue
                 previous[can_id] = data
@@ -199,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         f"({machine_s / wall:,.0f}x real time), {cpu:.1f} s CPU (simulator included)"
     )
     print(
-        f"frames in: {stream.frames:,} ({stream.frames / wall:,.0f}/s), injected faults: {dict(stream.faults)}"
+        f"frames simulated: {stream.frames:,} ({stream.frames / wall:,.0f}/s), injected faults: {dict(stream.faults)}"
     )
     print(
         f"decisions: {decisions:,} (expected ~{expected:,}), commands sent: {sent.count:,}, bad sent frames: {sent.bad}"
