@@ -15,6 +15,11 @@ identifiers and source addresses, remote/error/standard frames, fully random
 frames (in 30 % of 500-frame stretches only well-formed ones, so recovery is
 exercised too); the clock sometimes jumps back, far forward, pauses, or is NaN.
 
+With `--pipeline` every frame also goes to a whole Pipeline through the replay
+TickDriver (the test suite's tiny ONNX model): nothing may escape it, every
+tick sends a command with a good CRC, and no tick with an input fault sends a
+known phase or RegenEnable 1.
+
 Checked for every frame and sample: nothing raises; decode returns Decoded or
 Rejected; the two decoders agree; a sample is valid exactly when it has values,
 and then they are finite; the supervisor says UNKNOWN whenever inputs are
@@ -60,6 +65,7 @@ KINDS = {
     "random": 9,
 }
 MAX_REPORTS = 5
+INPUT_FAULTS = {"input_timeout", "input_invalid", "starting"}
 STRETCH = 500  # frames
 CLEAN_SHARE = 0.3  # of the stretches carry only well-formed frames
 
@@ -137,6 +143,9 @@ class Fuzzer:
         self.previous_phase = Phase.UNKNOWN
         self.model_phase = 0
         self.clean = False
+        self.driver: Any | None = None
+        self.pipeline_crashes = 0
+        self.ticks = 0
 
     # -- frames -------------------------------------------------------------
 
@@ -267,6 +276,40 @@ class Fuzzer:
         self.monitor.on_frame(t, result.message, result)
         if index % 2:
             self._sample(index, self.t)
+        if self.driver is not None:
+            self._through_pipeline(index, t, can_id, data, flags)
+
+    def attach_pipeline(self, pipeline: Any) -> None:
+        """Also feed every frame to a whole Pipeline through the replay TickDriver."""
+        from can_gateway.pipeline import TickDriver
+
+        self.pipeline = pipeline
+        self.driver = TickDriver(pipeline)
+        self.command_pgn = pipeline.codec.pgn("GW_PhaseCommand")
+
+    def _through_pipeline(
+        self, index: int, t: float, can_id: int, data: bytes, flags: dict[str, bool]
+    ) -> None:
+        assert self.driver is not None
+        try:
+            results = self.driver.frame(t, can_id, data, **flags)
+        except Exception:
+            self.pipeline_crashes += 1
+            self._report("pipeline crash", index, traceback.format_exc(limit=6))
+            return
+        for r in results:
+            self.ticks += 1
+            if r.command is None or not e2e.checksum_ok(self.command_pgn, r.command[1]):
+                self.violations += 1
+                self._report("bad command frame", index, repr(r))
+                continue
+            phase, regen = r.command[1][0] & 0x03, (r.command[1][0] >> 2) & 0x01
+            if regen and (phase == Phase.UNKNOWN or r.decision["fault"] in INPUT_FAULTS):
+                self.violations += 1
+                self._report("regeneration without valid inputs", index, repr(r.decision))
+            if r.decision["fault"] in INPUT_FAULTS and phase != Phase.UNKNOWN:
+                self.violations += 1
+                self._report("phase from invalid inputs (pipeline)", index, repr(r.decision))
 
     def _sample(self, index: int, t: float) -> None:
         sample = self.monitor.sample(t)
@@ -310,9 +353,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="also run every frame through a whole Pipeline (TickDriver, test suite's tiny model)",
+    )
     args = parser.parse_args(argv)
 
     fuzzer = Fuzzer(args.seed)
+    tmp = None
+    if args.pipeline:
+        import tempfile
+
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from gateway_fixtures import make_tiny_model
+
+        from can_gateway.config import Settings
+        from can_gateway.runtime import build_pipeline
+
+        tmp = tempfile.TemporaryDirectory()
+        fuzzer.attach_pipeline(build_pipeline(Settings(), make_tiny_model(Path(tmp.name))))
     elapsed, cpu = fuzzer.run(args.frames, not args.quiet)
     counts = fuzzer.monitor.counters()
     verdicts = {
@@ -342,6 +402,12 @@ def main(argv: list[str] | None = None) -> int:
         "events: "
         + ", ".join(f"{k.removeprefix('event.')} {v:,}" for k, v in sorted(events.items()))
     )
+    if fuzzer.driver is not None:
+        rejected = fuzzer.pipeline.counters.rejected
+        print(
+            f"pipeline: {fuzzer.ticks:,} ticks, {fuzzer.pipeline.counters.frames_in:,} frames in, "
+            f"{sum(rejected.values()):,} rejected, {fuzzer.pipeline_crashes} crashes"
+        )
     share = fuzzer.valid_samples / max(fuzzer.samples, 1)
     print(f"samples: {fuzzer.samples:,}, valid {fuzzer.valid_samples:,} ({share:.1%})")
     print(
@@ -349,7 +415,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for line in fuzzer.reports:
         print("  " + line)
-    return 1 if fuzzer.crashes or fuzzer.violations or fuzzer.mismatches else 0
+    if tmp is not None:
+        tmp.cleanup()
+    failed = fuzzer.crashes or fuzzer.pipeline_crashes or fuzzer.violations or fuzzer.mismatches
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
