@@ -265,3 +265,18 @@ def test_slice_keeps_arrays_and_cycles_aligned(run: SimulationResult) -> None:
     np.testing.assert_array_equal(
         part.state["velocity_mps"], run.state["velocity_mps"][c.start + 10 : c.end + 10]
     )
+
+
+def test_label_boundaries_are_where_the_docstring_says(run: SimulationResult) -> None:
+    """driver.py: loading = push into the heap .. selector leaves forward; unloading = dump tilt .. end of roll-back."""
+    s = run.state
+    selector = s["selector"]
+    angle = s["bucket_angle_deg"]
+    for a, b in runs(run.phase_clean == Phase.LOADING):
+        assert s["heap_force_n"][a] > 0 and s["heap_force_n"][a - 1] == 0  # touches the heap
+        assert selector[b - 1] == 1 and selector[b] != 1  # the driver leaves forward to back out
+        assert abs(s["velocity_mps"][b - 1]) < 0.01  # at rest when the loading ends
+    for a, b in runs(run.phase_clean == Phase.UNLOADING):
+        assert angle[a] < angle[a - 1] and angle[a - 1] == angle[a - 2]  # the dump tilt starts
+        assert angle[b - 1] > angle[b - 2] and np.isclose(angle[b], angle[b - 1])  # roll-back done
+        assert angle[a:b].min() < -30  # tipped out

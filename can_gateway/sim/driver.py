@@ -50,7 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from can_gateway.core.signals import SAMPLE_PERIOD_S, Direction, Phase
-from can_gateway.sim.machine import MachineParams
+from can_gateway.sim.machine import GRAVITY, MachineParams
 
 FloatArray = npt.NDArray[np.float64]
 DT = SAMPLE_PERIOD_S
@@ -507,7 +507,10 @@ class CycleDriver:
         throttle = 1.0 + 0.06 * np.sin(
             2 * np.pi * rng.uniform(0.6, 1.5) * t + rng.uniform(0, 2 * np.pi)
         )
-        push = push_n * np.maximum(build_up * build_up * (3 - 2 * build_up), 0.05) * throttle
+        # the driver keeps at least the traction that rolling needs (a lot on soft ground)
+        rolling_n = ctx.rolling_resistance * (plan.params.vehicle_mass_kg + plan.payload) * GRAVITY
+        shaped = np.maximum(build_up * build_up * (3 - 2 * build_up), 0.05)
+        push = np.maximum(push_n * shaped, rolling_n + 0.05 * push_n) * throttle
         strokes = int(rng.integers(p.crowd_strokes[0], p.crowd_strokes[1] + 1))
         window_start, window_end = 0.15 * n, 0.9 * n
         slot = (window_end - window_start) / strokes
