@@ -8,14 +8,15 @@ the distribution for the README's reliability table:
 A simulated log (can_gateway.sim) gets many faults at random instants, each
 followed by clean traffic: a silent message (WL_Hydraulics, WL_Drive or both)
 for 0.3 s, or the same stretch with every frame's CRC broken. It runs through
-the production replay path (TickDriver + Pipeline, the test suite's small ONNX
-model, an eager strategy that always asks for regeneration, so a command that
-gets through shows). For each fault it reports the time from the last valid
-frame to the first sent GW_PhaseCommand with Phase unknown and RegenEnable 0,
-the time from the first corrupted frame to it (in both cases: the tick from
-which every command up to the end of the fault is safe), and the time from the
-end of the fault to the first tick whose inputs are valid again (the monitor's
-recovery samples, the feature window refilling, the supervisor's recovery).
+the production replay path (TickDriver + Pipeline; by default the test suite's
+small ONNX model, `--shipped` for the shipped one) with an eager strategy that
+always asks for regeneration, so a command that gets through shows. For each
+fault it reports the time from the last valid frame to the first sent
+GW_PhaseCommand with Phase unknown and RegenEnable 0, the time from the first
+corrupted frame to it (in both cases: the tick from which every command up to
+the end of the fault is safe), and the time from the end of the fault to the
+first tick whose inputs are valid again (the monitor's recovery samples, the
+feature window refilling, the supervisor's recovery).
 """
 
 from __future__ import annotations
@@ -165,12 +166,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gaps", type=int, default=100, help="faults of each kind per run")
     parser.add_argument("--runs", type=int, default=4, help="runs, each with another phase")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--model", help="model .onnx (default: the test suite's 9-sample model)")
+    parser.add_argument("--shipped", action="store_true", help="use the shipped model")
     args = parser.parse_args(argv)
 
     from gateway_fixtures import make_tiny_model
 
+    from can_gateway.paths import default_model
+
     with tempfile.TemporaryDirectory() as tmp:
-        model = make_tiny_model(Path(tmp), window=9)
+        if args.shipped:
+            model = default_model()
+        elif args.model:
+            model = Path(args.model)
+        else:
+            model = make_tiny_model(Path(tmp), window=9)
+        print(f"model: {model.name}")
         worst = 0.0
         for kind, label in (("gap", "silent message"), ("crc", "every CRC broken")):
             rows = []
