@@ -40,8 +40,10 @@ def make_tiny_model(directory: Path, window: int = 9, name: str = "tiny") -> Pat
     from can_gateway.model import build_sidecar, write_sidecar
 
     weights = np.zeros((5, 3), dtype=np.float32)
-    weights[0] = [0.0, 0.05, -0.15]  # bucket dp -> loading up, unloading down
-    bias = np.array([4.0, 0.0, 0.0], dtype=np.float32)
+    # bucket dp -> loading up, unloading down; scaled x3 so confident phases clear the
+    # supervisor's entry threshold
+    weights[0] = [0.0, 0.15, -0.45]
+    bias = np.array([12.0, 0.0, 0.0], dtype=np.float32)
     graph = helper.make_graph(
         [
             helper.make_node("ReduceMean", ["windows"], ["mean"], axes=[1], keepdims=0),
