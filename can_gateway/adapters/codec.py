@@ -126,11 +126,13 @@ class Codec:
             )
         except Exception as exc:  # cantools raises several types; all mean "undecodable"
             return Rejected(RejectReason.DECODE_ERROR, message.name, str(exc))
+        if not isinstance(raw, dict):  # multiplexed containers are not part of this contract
+            return Rejected(RejectReason.DECODE_ERROR, message.name, "container message")
         values: dict[str, float] = {}
         for signal in message.signals:
             if signal.name in E2E_SIGNALS:
                 continue
-            value = float(raw[signal.name])  # type: ignore[arg-type]
+            value = float(raw[signal.name])  # type: ignore[arg-type]  # decode_choices=False: numbers only
             if not math.isfinite(value):
                 return Rejected(RejectReason.NOT_FINITE, message.name, signal.name)
             if (signal.minimum is not None and value < signal.minimum) or (
