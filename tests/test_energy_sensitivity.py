@@ -53,3 +53,40 @@ def test_oracle_recovers_and_costs_add_up(tiny_report: dict) -> None:
     assert c["reference_kj"] <= bound + 0.01 and c["achieved_kj"] <= bound + 0.01
     # A linear bucket-pressure rule is a poor detector: it misses energy.
     assert c["missed_kj"] > 0
+
+
+def test_synthetic_detectors_carry_exactly_their_error() -> None:
+    from can_gateway.cli.regen_potential import _synthetic_detectors
+    from can_gateway.core.signals import Phase
+
+    # travel 2 s, loading 2 s, loaded travel 4 s, unloading 1 s, empty travel 3 s (50 Hz).
+    truth = np.repeat(np.array([0, 1, 0, 2, 0], dtype=np.int8), [100, 100, 200, 50, 150])
+    loaded = np.zeros(len(truth), bool)
+    loaded[200:400] = True
+    cycle = np.zeros(len(truth), np.int32)
+    dets = dict(_synthetic_detectors(truth, loaded, cycle))
+    late = dets["every phase change 0.5 s late"]
+    assert (late[125:200] == Phase.LOADING).all() and late[200:225].tolist() == [1] * 25
+    assert np.count_nonzero(late != truth) == 4 * 25
+    spurious = dets["1.5 s spurious unloading mid loaded travel"]
+    assert np.flatnonzero(spurious != truth).tolist() == list(range(300, 375))
+    false_loading = dets["1.5 s spurious loading mid empty travel"]
+    changed = np.flatnonzero(false_loading != truth)
+    assert (truth[changed] == Phase.TRAVEL).all() and not loaded[changed].any()
+    missed = dets["loading missed in every fifth cycle"]  # cycle 0 is a fifth cycle
+    assert not (missed == Phase.LOADING).any()
+
+
+def test_synthetic_errors_cost_what_the_strategy_lets_them(tiny_report: dict) -> None:
+    by_name = {e["detector"]: e for e in tiny_report["synthetic_errors"]}
+    assert len(by_name) == 6
+    for e in by_name.values():
+        assert 0.0 <= e["missed_kj"] <= e["reference_kj"] + 0.01
+    short = by_name["0.3 s spurious unloading mid loaded travel"]
+    long = by_name["1.5 s spurious unloading mid loaded travel"]
+    # A blip shorter than the strategy's 1 s work-phase filter costs nothing; a long one ends
+    # the loaded travel and with it the regeneration before the truck.
+    assert short["missed_kj"] == 0.0
+    assert long["missed_kj"] > 0.0
+    # An empty bucket blocks regeneration after a false loading.
+    assert by_name["1.5 s spurious loading mid empty travel"]["false_braking_wheel_kj"] == 0.0

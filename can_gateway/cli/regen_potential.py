@@ -544,7 +544,9 @@ def _cost_dict(cost: Any) -> dict[str, Any]:
     }
 
 
-def sensitivity(models: list[Any], cycles: int, seed: int) -> dict[str, Any]:
+def sensitivity(
+    models: list[Any], cycles: int, seed: int, *, synthetic: bool = True
+) -> dict[str, Any]:
     """Per model: the gateway replayed over held-out simulated frames, against the same gateway
     with perfect phase scores (oracle), in joules of lift-bounded recoverable energy."""
     import numpy as np
@@ -612,6 +614,21 @@ def sensitivity(models: list[Any], cycles: int, seed: int) -> dict[str, Any]:
                 ),
             }
         )
+    # Synthetic detectors: the truth with one kind of error, through the first model's gateway.
+    synthetic_errors: list[dict[str, Any]] = []
+    if models and synthetic:
+        base = build_pipeline(settings, models[0])
+        delay, period = base.spec.delay_s, base.period
+        _oracle(base, sim.t, truth)
+        b_t, b_regen, _ = _replay(base, frames, batch=1)
+        reference = _command_regen(b_t, b_regen, delay, period, sim.t)
+        for name, labels in _synthetic_detectors(truth, loaded_travel, sim.cycle):
+            pipe = build_pipeline(settings, models[0])
+            _oracle(pipe, sim.t, labels)
+            e_t, e_regen, _ = _replay(pipe, frames, batch=1)
+            regen = _command_regen(e_t, e_regen, delay, period, sim.t)
+            cost = energy.detection_cost(sim.t, recoverable, braking, reference, regen)
+            synthetic_errors.append({"detector": name, **_cost_dict(cost)})
     per_cycle = max(len(sim.cycles_info), 1)
     return {
         "heldout_seed": seed,
@@ -628,7 +645,52 @@ def sensitivity(models: list[Any], cycles: int, seed: int) -> dict[str, Any]:
             "vs_loaded_travel: regeneration in all loaded travel, no gateway conditions at all"
         ),
         "models": out_models,
+        "synthetic_errors": synthetic_errors,
     }
+
+
+SYNTHETIC_DELAYS_S = (0.5, 2.0)
+SPURIOUS_S = (0.3, 1.5)  # the strategy ignores non-travel phases shorter than 1 s
+
+
+def _stretches(mask: Any) -> list[tuple[int, int]]:
+    import numpy as np
+
+    padded = np.concatenate([[False], mask, [False]])
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    return list(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def _synthetic_detectors(truth: Any, loaded_travel: Any, cycle: Any) -> list[tuple[str, Any]]:
+    """Truth labels with one kind of detection error each (time axis at 50 Hz)."""
+    import numpy as np
+
+    from can_gateway.core.signals import SAMPLE_RATE_HZ, Phase
+
+    out: list[tuple[str, Any]] = []
+    for delay_s in SYNTHETIC_DELAYS_S:
+        k = round(delay_s * SAMPLE_RATE_HZ)
+        late = np.concatenate([np.full(k, truth[0]), truth[:-k]]).astype(truth.dtype)
+        out.append((f"every phase change {delay_s} s late", late))
+    for burst_s in SPURIOUS_S:
+        n = round(burst_s * SAMPLE_RATE_HZ)
+        spurious = truth.copy()
+        for start, end in _stretches(loaded_travel):
+            mid = (start + end) // 2
+            spurious[mid : min(end, mid + n)] = Phase.UNLOADING
+        out.append((f"{burst_s} s spurious unloading mid loaded travel", spurious))
+    # False loading on the way back to the heap: only the empty bucket stands in the way.
+    n = round(max(SPURIOUS_S) * SAMPLE_RATE_HZ)
+    false_loading = truth.copy()
+    for start, end in _stretches((truth == Phase.TRAVEL) & ~loaded_travel):
+        mid = (start + end) // 2
+        false_loading[mid : min(end, mid + n)] = Phase.LOADING
+    out.append((f"{max(SPURIOUS_S)} s spurious loading mid empty travel", false_loading))
+    # Every fifth cycle's loading not recognised (seen as travel).
+    missed = truth.copy()
+    missed[(truth == Phase.LOADING) & (cycle % 5 == 0)] = Phase.TRAVEL
+    out.append(("loading missed in every fifth cycle", missed))
+    return out
 
 
 def _sidecar(path: Any) -> dict[str, Any]:
@@ -659,3 +721,10 @@ def print_sensitivity(sens: dict[str, Any]) -> None:
             f"{c['missed_late_kj']:>6.1f} {c['missed_undetected_kj']:>6.1f} {c['missed_dropout_kj']:>6.1f} "
             f"{c['mean_delay_s']:>7.3f} {c['false_events']:>5} {c['false_braking_wheel_kj']:>8.1f}"
         )
+    if sens.get("synthetic_errors"):
+        print("synthetic detectors (the truth with one kind of error), against the oracle:")
+        for e in sens["synthetic_errors"]:
+            print(
+                f"  {e['detector']:<50} missed {e['missed_kj']:>7.1f} kJ ({e['missed_pct']:>5.1f} %), "
+                f"false events {e['false_events']}"
+            )
