@@ -130,3 +130,28 @@ def test_replay_refuses_a_model_without_its_sidecar(tmp_path, capsys, bus_log, m
     lonely.write_bytes(model_path.read_bytes())
     assert main(["replay", str(path), "--model", str(lonely)]) == 2
     assert "sidecar" in capsys.readouterr().err
+
+
+def test_realtime_replay_keeps_the_logs_pace(bus_log, model_path):
+    from can_gateway.cli.replay import replay_frames
+    from can_gateway.config import Settings
+    from can_gateway.runtime import build_pipeline
+
+    path, n_samples, _ = bus_log
+    frames = [f for f in read_frames(path) if f.t < 1700000002.0]  # two seconds of log
+    now = [0.0]
+    slept: list[float] = []
+
+    def sleep(seconds: float) -> None:
+        slept.append(seconds)
+        now[0] += seconds
+
+    stats = replay_frames(
+        build_pipeline(Settings(), model_path),
+        frames,
+        realtime=True,
+        sleep=sleep,
+        clock=lambda: now[0],
+    )
+    assert sum(slept) == pytest.approx(frames[-1].t - frames[0].t, abs=1e-6)
+    assert stats.decisions == pytest.approx(100, abs=2)
