@@ -112,7 +112,7 @@ def error_frame_kind(can_id: int, data: bytes | bytearray) -> str:
 
 
 # --------------------------------------------------------------------------- parts
-def _make_monitor(settings: Settings) -> Any:
+def _make_monitor(settings: Settings, codec: Any = None) -> Any:
     """The safety engineer's E2E / timeout / plausibility monitor, from the gateway settings."""
     from can_gateway.core import monitor
 
@@ -126,7 +126,8 @@ def _make_monitor(settings: Settings) -> Any:
     }
     known = {f.name for f in dataclasses.fields(monitor.MonitorConfig)}
     config = monitor.MonitorConfig(**{k: v for k, v in wanted.items() if k in known})
-    return monitor.InputMonitor(monitor.default_message_specs(), config)
+    specs = codec.message_specs() if hasattr(codec, "message_specs") else None
+    return monitor.InputMonitor(specs or monitor.default_message_specs(), config)
 
 
 def _make_strategy() -> Any:
@@ -211,7 +212,9 @@ class Pipeline:
             raise ValueError(
                 f"model inputs {list(spec.signals)} differ from the DBC mapping {list(INPUT_SIGNALS)}"
             )
-        for name in INPUT_SIGNALS:  # the model's inputs must be where the DBC mapping says
+        # A MappedCodec (can_gateway.mapping) checked its inputs against its database itself.
+        mapped_inputs = () if hasattr(codec, "message_specs") else INPUT_SIGNALS
+        for name in mapped_inputs:  # the model's inputs must be where the DBC mapping says
             message = SIGNAL_MESSAGE[name]
             try:
                 signal_names = {sig.name for sig in codec.message(message).signals}
@@ -221,7 +224,8 @@ class Pipeline:
                 raise ValueError(f"the DBC {codec.path} has no signal {name} in {message}")
         self.config = config
         self.codec = codec
-        self.fast = FastCodec(codec)
+        self.fast = codec.hot_path() if hasattr(codec, "hot_path") else FastCodec(codec)
+        self.machine_messages = tuple(getattr(codec, "machine_messages", MACHINE_MESSAGES))
         self.scorer = scorer
         self.spec = spec
         self.period = config.gateway.tick_period_s
@@ -230,7 +234,7 @@ class Pipeline:
             supervisor if supervisor is not None else PhaseSupervisor(SupervisorConfig())
         )
         self.strategy = strategy if strategy is not None else _make_strategy()
-        self.monitor = monitor if monitor is not None else _make_monitor(config)
+        self.monitor = monitor if monitor is not None else _make_monitor(config, codec)
         self.counters = PipelineCounters()
         self.events: list[Event] = []
         self._perf = perf_counter
@@ -242,7 +246,7 @@ class Pipeline:
             codec.frame_id(m.name, config.gateway.source_address)
             for m in codec.db.messages
             if GATEWAY_NODE in (m.senders or [])
-        )
+        ) | {self.command_id}
         self._counter = 0
         self._command_cache: dict[tuple[Any, ...], bytes] = {}
         self._sample = np.zeros(len(INPUT_SIGNALS), dtype=np.float64)
@@ -262,6 +266,7 @@ class Pipeline:
         self._bus_fault_until = -math.inf
         self._bus_fault_kind: str | None = None
         self.last_decision: dict[str, Any] | None = None
+        self.last_accepted: str | None = None  # message name of the last frame on_frame took
         self._now = 0.0
 
     # ---------------------------------------------------------------- frames
@@ -299,7 +304,7 @@ class Pipeline:
                             result.message,
                             f"{result.source_address:#x}",
                         )
-                    elif result.message not in MACHINE_MESSAGES:
+                    elif result.message not in self.machine_messages:
                         # A DBC message that is not an input (another gateway's command): not ours to read.
                         result = Rejected(
                             RejectReason.UNKNOWN_ID, result.message, "not an input message"
@@ -316,6 +321,7 @@ class Pipeline:
             counters.reject(str(verdict.reason))
             return False
         counters.frames_accepted += 1
+        self.last_accepted = result.message
         return True
 
     def _on_error_frame(self, t: float, can_id: int, data: bytes | bytearray) -> None:
@@ -567,6 +573,16 @@ class TickDriver:
     Within `max_gap_s` a silent stretch gets all its ticks (a gap shows as it
     would live); a longer gap or a backward step re-anchors the grid and resets
     the inputs.
+
+    Early ticks (`early`, the default): once every machine message has been
+    accepted within the period of the next tick, that tick runs at once instead
+    of waiting for its grid instant, so the command leaves right after the frame
+    that completes the sample. The rule depends only on the frames' order and
+    stamps, so replay ticks early exactly where live did; the grid instant stays
+    the deadline for an incomplete period (timeouts, stale data, 50 Hz cycle).
+    Frames that arrive after an early tick but are stamped within its period
+    keep their stamps and go to the next tick (what the grid would have read
+    late); only a frame stamped before that period is late.
     """
 
     BACKWARD_TOLERANCE_S = 1.0
@@ -578,6 +594,7 @@ class TickDriver:
         recorder: Callable[[float, int, bytes, dict[str, bool]], None] | None = None,
         batch: int = 1,
         overlap: bool = False,
+        early: bool = True,
     ) -> None:
         if not 1 <= batch <= pipeline.max_batch:
             raise ValueError(f"batch must be 1..{pipeline.max_batch}")
@@ -600,6 +617,13 @@ class TickDriver:
         self._last_tick_t = -math.inf
         self.last_frame_t: float | None = None
         self.late_frames = 0
+        self.early = early
+        self.early_ticks = 0
+        self._sample_messages = frozenset(pipeline.machine_messages)
+        self._seen: set[str] = set()  # machine messages accepted in the period of tick _seen_k
+        self._seen_k: int | None = None
+        # after an early tick at T, frames stamped in [T - period, T) are on time, not late
+        self._early_floor = math.inf
 
     @property
     def started(self) -> bool:
@@ -634,7 +658,9 @@ class TickDriver:
                 return self._bad_timestamp()
             results = self.advance(t)
         elif t < self._last_tick_t:  # stamped before a tick that already ran
-            if t < self._last_tick_t - self.BACKWARD_TOLERANCE_S:
+            if t >= self._early_floor:
+                pass  # in the period of the early tick just run: its own stamp, for the next tick
+            elif t < self._last_tick_t - self.BACKWARD_TOLERANCE_S:
                 self.pipeline.events.append(
                     Event(t, "clock_backwards", {"from": self._last_tick_t, "to": t})
                 )
@@ -645,13 +671,29 @@ class TickDriver:
                 self.late_frames += 1
                 t = self._last_tick_t
         self.last_frame_t = t
-        self.pipeline.on_frame(
+        accepted = self.pipeline.on_frame(
             t, can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
         )
         if self.recorder is not None:
             flags = {"is_extended": is_extended, "is_remote": is_remote, "is_error": is_error}
             self.recorder(t, can_id, bytes(data), flags)
+        if accepted and self.early and self._sample_complete():
+            self.early_ticks += 1
+            assert self._k is not None
+            results = results + self.advance(self._k * self.period)
+            self._early_floor = self._last_tick_t - self.period - 1e-9
         return results
+
+    def _sample_complete(self) -> bool:
+        """Has every machine message now been accepted within the next tick's period?"""
+        name = self.pipeline.last_accepted
+        if name not in self._sample_messages:
+            return False
+        if self._seen_k != self._k:
+            self._seen.clear()
+            self._seen_k = self._k
+        self._seen.add(name)
+        return len(self._seen) == len(self._sample_messages)
 
     def _bad_timestamp(self) -> list[TickResult]:
         self.pipeline.counters.frames_in += 1
@@ -670,6 +712,7 @@ class TickDriver:
             while self._k * self.period <= end:
                 t = round(self._k * self.period, 6)
                 self._last_tick_t = t
+                self._early_floor = math.inf
                 self._k += 1
                 self._tick(t, out)
             self.pipeline.events.append(Event(now, "clock_jump", {"from": first_due, "to": now}))
@@ -680,6 +723,7 @@ class TickDriver:
         while self._k * self.period <= now + 1e-9:
             t = round(self._k * self.period, 6)
             self._last_tick_t = t
+            self._early_floor = math.inf
             self._k += 1
             self._tick(t, out)
         return out

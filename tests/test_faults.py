@@ -510,7 +510,9 @@ def test_error_frames_stop_regeneration(model_path, log_frames, ids):
     check_common(injected, ticks, pipeline, set())
     assert pipeline.counters.rejected == {"error_frame": len(errors)}
     for t_error in errors:
-        held = [t for t in ticks if t_error < t.t < t_error + BUS_FAULT_HOLD_S]
+        # A tick whose period holds the error frame may have run early, on its completing
+        # sample, before the error frame arrived; every later tick decides after it.
+        held = [t for t in ticks if t_error + P <= t.t < t_error + BUS_FAULT_HOLD_S]
         assert held and all(t.regen == 0 for t in held)
     assert pipeline.counters.error_frames == len(errors)
 
