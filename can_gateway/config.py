@@ -15,6 +15,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from can_gateway.mapping import MappingSettings
+
 ENV_PREFIX = "CAN_GATEWAY_"
 
 
@@ -85,6 +87,8 @@ class Settings(_Section):
     gateway: GatewaySettings = Field(default_factory=GatewaySettings)
     metrics: MetricsSettings = Field(default_factory=MetricsSettings)
     log: LogSettings = Field(default_factory=LogSettings)
+    # Integrator mapping (can_gateway.mapping); None: the shipped DBC's layout, plain codec.
+    mapping: MappingSettings | None = None
 
 
 def _env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
@@ -158,6 +162,8 @@ def load_settings(
     if env_tree:
         source = f"{source} + environment" if path is not None else "environment"
     data = _merge(_merge(data, env_tree), dict(overrides or {}))
+    if path is not None and isinstance(data.get("mapping"), dict):
+        data["mapping"].setdefault("base_dir", str(Path(path).resolve().parent))
     try:
         return Settings.model_validate(data)
     except ValidationError as exc:

@@ -28,7 +28,16 @@ def build_pipeline(
 
     model_path = Path(model) if model is not None else settings.model.path or default_model()
     try:
-        codec = Codec(settings.gateway.dbc)
+        if settings.mapping is not None:  # an integrator's database and names (can_gateway.mapping)
+            from can_gateway.mapping import MappedCodec
+
+            codec: Any = MappedCodec(settings.mapping, settings.gateway.dbc)
+        else:
+            codec = Codec(settings.gateway.dbc)
+    except ValueError as exc:
+        if settings.mapping is None:
+            raise StartupError(f"cannot load DBC {settings.gateway.dbc}: {exc}") from None
+        raise StartupError(f"mapping: {exc}") from None  # MappingError: already one line
     except Exception as exc:  # cantools raises many types for a bad file
         raise StartupError(
             f"cannot load DBC {settings.gateway.dbc}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"

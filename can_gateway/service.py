@@ -83,7 +83,9 @@ class GatewayService:
         self.on_tick = on_tick
         self.handle_signals = handle_signals
         filters = busmod.acceptance_filters(
-            pipeline.codec, MACHINE_MESSAGES, settings.bus.source_addresses
+            pipeline.codec,
+            getattr(pipeline, "machine_messages", MACHINE_MESSAGES),
+            settings.bus.source_addresses,
         )
         self._bus_factory = (
             bus_factory

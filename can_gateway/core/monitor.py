@@ -124,6 +124,7 @@ class MessageSpec:
     signals: Mapping[str, SignalLimits]
     cycle_s: float = SAMPLE_PERIOD_S
     required: bool = True  # a sample is valid only when every required message is usable
+    timeout_s: float | None = None  # this message's own timeout (integrator mapping), else config's
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,7 +269,9 @@ class InputMonitor:
             name: _Receiver(
                 spec,
                 (
-                    config.timeout_s
+                    spec.timeout_s
+                    if spec.timeout_s is not None
+                    else config.timeout_s
                     if config.timeout_s is not None
                     else config.timeout_cycles * spec.cycle_s
                 )

@@ -1,0 +1,202 @@
+"""Integrator mapping: units, mapped decode/encode, and the example replaying like the default layout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from can_gateway.adapters.codec import Codec, Decoded, Rejected, RejectReason
+from can_gateway.adapters.logfile import read_frames
+from can_gateway.cli.replay import replay_frames
+from can_gateway.config import ConfigError, Settings, load_settings
+from can_gateway.core import e2e
+from can_gateway.mapping import (
+    MappedCodec,
+    MappingError,
+    UnitError,
+    default_mapping,
+    unit_factor,
+)
+from can_gateway.paths import default_model
+from can_gateway.runtime import StartupError, build_pipeline
+from can_gateway.sim.buslog import frames as default_frames
+from can_gateway.sim.buslog import write_bus_log
+from can_gateway.sim.mapped_log import mapped_frames, write_mapped_log
+from can_gateway.sim.simulate import simulate
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "integrator"
+EXAMPLE_TOML = EXAMPLE / "gateway.toml"
+
+
+@pytest.fixture(scope="module")
+def example_settings() -> Settings:
+    return load_settings(EXAMPLE_TOML, environ={})
+
+
+@pytest.fixture(scope="module")
+def example_codec(example_settings) -> MappedCodec:
+    assert example_settings.mapping is not None
+    return MappedCodec(example_settings.mapping)
+
+
+def test_unit_table():
+    assert unit_factor("kPa", "bar") == pytest.approx(0.01)
+    assert unit_factor("MPa", "bar") == pytest.approx(10.0)
+    assert unit_factor("psi", "bar") == pytest.approx(0.0689476, rel=1e-6)
+    assert unit_factor("m/s", "km/h") == pytest.approx(3.6)
+    assert unit_factor("mph", "km/h") == pytest.approx(1.609344)
+    assert unit_factor("kph", "km/h") == 1.0
+    with pytest.raises(UnitError, match="cannot convert kPa"):
+        unit_factor("kPa", "km/h")
+    with pytest.raises(UnitError, match="unknown unit 'furlong"):
+        unit_factor("furlong/fortnight", "km/h")
+
+
+def test_example_decodes_to_canonical_names_and_units(example_codec):
+    c = example_codec
+    values = {
+        "BucketCylPressureDiff": -12.3,
+        "BoomCylPressureDiff": 223.4,
+        "VehicleSpeed": -7.25,
+        "DirectionSelector": 2.0,  # reverse
+        "DriveCircuitPressureDiff": -150.0,
+    }
+    tcu = c.encode_inputs("TCU_DriveStatus", values, 4)
+    ccvs = c.encode_inputs("CCVS1", values, 0)
+    hyd = c.encode_inputs("HYD_Pressures", values, 9)
+    # raw layout: lever 1 = reverse on this bus, drive pressure inverted, kPa
+    raw = c.db.get_message_by_name("TCU_DriveStatus").decode(tcu, decode_choices=False)
+    assert raw["DirectionLever"] == 1 and raw["TravelDirection"] == 1
+    assert raw["HydrostatDeltaP"] == 15000 and raw["RollingCounter"] == 4
+    assert ccvs[4:] == b"\xff" * 4  # unused CCVS1 bytes are J1939 "not available"
+    got = {}
+    for name, data in (("TCU_DriveStatus", tcu), ("CCVS1", ccvs), ("HYD_Pressures", hyd)):
+        decoded = c.decode(c.frame_id(name), data)
+        assert isinstance(decoded, Decoded) and decoded.message == name
+        got.update(decoded.values)
+    assert got == pytest.approx(values, abs=1 / 256)
+    assert got["DirectionSelector"] == 2.0
+    # the HYD_Pressures CRC is checked, CCVS1 has none (a flipped byte is just a value)
+    bad = bytearray(hyd)
+    bad[0] ^= 1
+    assert c.decode(c.frame_id("HYD_Pressures"), bad) == Rejected(
+        RejectReason.BAD_CRC, "HYD_Pressures"
+    )
+    assert isinstance(c.decode(c.frame_id("CCVS1"), ccvs[:1] + b"\x00" + ccvs[2:]), Decoded)
+
+
+def test_sign_source_and_synthetic_alive_counter():
+    settings = load_settings(EXAMPLE_TOML, environ={})
+    assert settings.mapping is not None
+    c = MappedCodec(settings.mapping)  # fresh: no sign seen yet
+    ccvs = c.encode_inputs("CCVS1", {"VehicleSpeed": 5.0}, 0)
+    first = c.decode(c.frame_id("CCVS1"), ccvs)
+    assert isinstance(first, Rejected) and "no sign yet" in first.detail
+    counters = [c.decode(c.frame_id("CCVS1"), ccvs) for _ in range(2)]
+    c.decode(
+        c.frame_id("TCU_DriveStatus"),
+        c.encode_inputs(
+            "TCU_DriveStatus",
+            {"VehicleSpeed": -5.0, "DirectionSelector": 2.0, "DriveCircuitPressureDiff": 0.0},
+            0,
+        ),
+    )
+    after = c.decode(c.frame_id("CCVS1"), ccvs)
+    assert isinstance(after, Decoded) and after.values["VehicleSpeed"] == pytest.approx(-5.0)
+    # no counter on the wire: a running frame count stands in, so repeats are not "stale"
+    assert [getattr(x, "counter", None) for x in counters] == [None, None]
+    again = c.decode(c.frame_id("CCVS1"), ccvs)
+    assert (after.counter, getattr(again, "counter", None)) == (0, 1)
+
+
+def test_command_goes_out_in_the_integrators_layout(example_settings, example_codec):
+    c = example_codec
+    canonical = {
+        "Phase": 1,
+        "RegenEnable": 1,
+        "PhaseConfidence": 87.5,
+        "RegenPowerLimit": 12.34,
+        "FaultCode": 0,
+        "RecoveredEnergyCycle": 0,
+    }
+    data = c.encode("GW_PhaseCommand", canonical, 3)
+    frame_id = c.frame_id("GW_PhaseCommand", 0x80)
+    assert frame_id & 0xFF == 0x4A  # mapping.command.source_address wins
+    assert e2e.checksum_ok(e2e.pgn_of(frame_id), data) and e2e.read_counter(data) == 3
+    raw = c.command.decode(data, decode_choices=False)
+    assert raw["CyclePhase"] == 2  # loading is 2 on this bus
+    assert raw["RegenRequest"] == 1
+    assert raw["CycleConfidence"] == 88  # 1 % per bit
+    assert raw["RegenLimit"] == pytest.approx(12.3)
+
+
+def test_default_mapping_frames_equal_the_plain_codec():
+    plain = Codec()
+    mapped = MappedCodec(default_mapping())
+    result = simulate(1, 3)
+    for _t, can_id, data in list(default_frames(result, seed=1))[:400]:
+        a, b = plain.decode(can_id, data), mapped.decode(can_id, data)
+        assert type(a) is type(b) is Decoded
+        assert a.message == b.message and a.counter == b.counter
+        assert a.values == pytest.approx({k: v for k, v in b.values.items()})
+    # and the default mapping re-encodes the simulator's frames byte for byte
+    ours = list(
+        mapped_frames(result, mapped, seed=1, offsets_ms={"WL_Hydraulics": 1.0, "WL_Drive": 6.0})
+    )
+    theirs = list(default_frames(result, seed=1))
+    assert [f[1:] for f in ours[:400]] == [f[1:] for f in theirs[:400]]
+
+
+def test_bad_mappings_are_one_line(tmp_path):
+    text = EXAMPLE_TOML.read_text().replace('signal = "LiftCylDeltaP"', 'signal = "LiftPressure"')
+    broken = tmp_path / "gateway.toml"
+    broken.write_text(text)
+    (tmp_path / "integrator.dbc").write_text((EXAMPLE / "integrator.dbc").read_text())
+    settings = load_settings(broken, environ={})
+    with pytest.raises(
+        StartupError,
+        match="^mapping: inputs.BoomCylPressureDiff: message "
+        "HYD_Pressures has no signal LiftPressure$",
+    ):
+        build_pipeline(settings)
+    broken.write_text(text.replace("[mapping.inputs.BoomCylPressureDiff]", "[mapping.inputs.Boom]"))
+    with pytest.raises(ConfigError, match="mapping: .*unknown input Boom "):
+        load_settings(broken, environ={})
+    with pytest.raises(MappingError, match="not mapped"):
+        MappedCodec(default_mapping().model_copy(update={"inputs": {}}))
+
+
+@pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+def test_example_log_replays_with_the_default_layouts_decisions(tmp_path, example_settings):
+    """Acceptance: the same simulated machine in both layouts, the same decisions."""
+    result = simulate(2, 11)
+    write_bus_log(result, tmp_path / "default.log", seed=5)
+    assert example_settings.mapping is not None
+    write_mapped_log(result, MappedCodec(example_settings.mapping), tmp_path / "mapped.log", seed=5)
+    runs = {}
+    for name, settings in (("default", Settings()), ("mapped", example_settings)):
+        pipeline = build_pipeline(settings)
+        decisions: list[dict] = []
+        sent: set[int] = set()
+        replay_frames(
+            pipeline,
+            read_frames(tmp_path / f"{name}.log"),
+            on_decision=decisions.append,
+            on_command=lambda t, can_id, data, sent=sent: sent.add(can_id),
+            batch=64,
+        )
+        assert not pipeline.counters.rejected, pipeline.counters.rejected
+        runs[name] = (decisions, sent)
+    default, mapped = runs["default"][0], runs["mapped"][0]
+    assert len(default) == len(mapped) == len(result.t)
+    assert [d["t"] for d in default] == [d["t"] for d in mapped]
+    for key in ("phase", "raw_phase", "regen", "fault"):
+        assert [d[key] for d in default] == [d[key] for d in mapped], key
+    # up to unit rounding: CCVS1 resolves 1/256 km/h where WL_Drive resolves 0.01
+    assert (
+        max(abs(a["confidence"] - b["confidence"]) for a, b in zip(default, mapped, strict=True))
+        < 0.01
+    )
+    assert {d["phase"] for d in mapped} >= {"travel", "loading", "unloading"}
+    assert runs["default"][1] == {0x0CFF2080} and runs["mapped"][1] == {0x0CFF504A}
