@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 import tomllib
+import typing
 from pathlib import Path
 
 import pytest
@@ -91,12 +92,27 @@ def test_metrics_drop_in_adds_ip_only_for_localhost() -> None:
     assert loaded.metrics.enabled is True
 
 
+def _optional_sections(model: type[BaseModel]) -> set[str]:
+    """Top-level sections that are absent by default (`X | None` of a settings model)."""
+    names = set()
+    for name, info in model.model_fields.items():
+        args = typing.get_args(info.annotation)
+        if type(None) in args and any(
+            isinstance(a, type) and issubclass(a, BaseModel) for a in args
+        ):
+            names.add(name)
+    return names
+
+
 def _fields(model: type[BaseModel], prefix: str = "") -> dict[str, object]:
-    """Every leaf setting as 'section.key' -> default value."""
+    """Every leaf setting as 'section.key' -> default value (optional sections left out)."""
     out: dict[str, object] = {}
     defaults = model()
+    optional = _optional_sections(model) if not prefix else set()
     for name, info in model.model_fields.items():
         annotation = info.annotation
+        if name in optional:
+            continue
         if isinstance(annotation, type) and issubclass(annotation, BaseModel):
             out.update(_fields(annotation, f"{prefix}{name}."))
         else:
@@ -121,7 +137,16 @@ def _documented_keys(text: str) -> dict[str, tuple[str, bool]]:
 
 def test_config_toml_documents_every_setting_with_its_true_default() -> None:
     text = (DEPLOY / "config.toml").read_text()
-    documented = _documented_keys(text)
+    optional = _optional_sections(Settings)
+    # An optional section (e.g. [mapping]) is shown by a commented example; its
+    # keys are described where it is defined.
+    for name in optional:
+        assert re.search(rf"^# \[{name}\]$", text, re.M), f"config.toml does not mention [{name}]"
+    documented = {
+        key: value
+        for key, value in _documented_keys(text).items()
+        if key.split(".")[0] not in optional
+    }
     fields = _fields(Settings)
     # bus.options is a table of its own ([bus.options]), shown as a section.
     assert "[bus.options]" in text
