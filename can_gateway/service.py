@@ -33,6 +33,7 @@ from can_gateway.core.signals import MACHINE_MESSAGES
 from can_gateway.pipeline import Pipeline, TickDriver, TickResult
 
 RESTAMP_LIMIT_S = 1.0  # a frame stamped further than this from our clock gets our clock's time
+HEALTHY_AFTER_S = 5.0  # a bus open this long resets the reconnect backoff
 READ_BURST = 256  # frames read per readiness callback before yielding to the loop
 METRICS_EVERY_TICKS = 25
 
@@ -108,6 +109,8 @@ class GatewayService:
         self._stop = asyncio.Event()
         self._wake = asyncio.Event()
         self._reconnect_task: asyncio.Task[None] | None = None
+        self._backoff_s = settings.bus.reconnect_initial_s
+        self._opened_at = -math.inf
         self.last_progress = -math.inf  # monotonic time of the last tick
         self.ready = False
 
@@ -172,7 +175,7 @@ class GatewayService:
     # ------------------------------------------------------------------ bus open / reopen
     async def _connect(self) -> None:
         """Open the bus; on a vanished interface retry with exponential backoff until stopped."""
-        delay = self.settings.bus.reconnect_initial_s
+        delay = self._backoff_s
         announced = False
         while not self._stop.is_set():
             try:
@@ -188,8 +191,10 @@ class GatewayService:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._stop.wait(), delay)
                 delay = min(delay * 2, self.settings.bus.reconnect_max_s)
+                self._backoff_s = delay
                 continue
             self._attach(bus)
+            self._opened_at = time.monotonic()
             if self._bus_was_open:
                 self.reconnects += 1
                 if self.metrics is not None:
@@ -250,12 +255,28 @@ class GatewayService:
         """Reading or writing failed: close, and reopen in the background; ticks go on meanwhile."""
         if self.bus is None or self._stop.is_set():
             return
-        self.log.warning("bus lost, reconnecting", error=str(exc), errno=busmod.error_errno(exc))
+        # A bus that fails soon after it opened (interface still down) keeps backing off;
+        # one that ran for a while starts again from the initial delay.
+        bus_cfg = self.settings.bus
+        if time.monotonic() - self._opened_at < HEALTHY_AFTER_S:
+            self._backoff_s = min(
+                max(self._backoff_s, bus_cfg.reconnect_initial_s) * 2, bus_cfg.reconnect_max_s
+            )
+        else:
+            self._backoff_s = bus_cfg.reconnect_initial_s
+        self.log.warning(
+            "bus lost, reconnecting",
+            error=str(exc),
+            errno=busmod.error_errno(exc),
+            retry_s=self._backoff_s,
+        )
         self._close_bus()
         if self._reconnect_task is None or self._reconnect_task.done():
             self._reconnect_task = asyncio.ensure_future(self._reconnect())
 
     async def _reconnect(self) -> None:
+        with contextlib.suppress(TimeoutError):  # first wait, then reopen
+            await asyncio.wait_for(self._stop.wait(), self._backoff_s)
         try:
             await self._connect()
         except Exception as exc:  # a reopen that fails for another reason: keep trying, slowly

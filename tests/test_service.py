@@ -368,3 +368,26 @@ def test_a_dbc_without_the_models_signals_refuses_to_start(tmp_path, model_path)
     settings = Settings.model_validate({"gateway": {"dbc": str(bad)}})
     with pytest.raises(StartupError, match="no signal BoomCylPressureDiff in WL_Hydraulics"):
         build_pipeline(settings, model_path)
+
+
+def test_a_bus_that_fails_right_after_opening_is_not_reopened_in_a_tight_loop(model_path):
+    settings = Settings.model_validate(
+        {"bus": {"reconnect_initial_s": 0.05, "reconnect_max_s": 0.4}}
+    )
+    opened: list[float] = []
+
+    def factory():
+        opened.append(time.monotonic())
+        return FlakyBus([], fail_after_sends=0)  # interface "up" but every send: ENETDOWN
+
+    service = GatewayService(
+        settings,
+        build_pipeline(settings, model_path),
+        log=LOG,
+        handle_signals=False,
+        bus_factory=factory,
+    )
+    assert run_service(service, 1.6) == 0
+    assert 2 <= len(opened) <= 8  # a tight loop would reopen hundreds of times
+    gaps = [b - a for a, b in zip(opened, opened[1:], strict=False)]
+    assert max(gaps) >= 0.3  # the backoff grew towards reconnect_max_s
