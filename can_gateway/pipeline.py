@@ -677,17 +677,22 @@ class TickDriver:
         if self.recorder is not None:
             flags = {"is_extended": is_extended, "is_remote": is_remote, "is_error": is_error}
             self.recorder(t, can_id, bytes(data), flags)
-        if accepted and self.early and self._sample_complete():
+        if accepted and self.early and self._sample_complete(t):
             self.early_ticks += 1
             assert self._k is not None
             results = results + self.advance(self._k * self.period)
             self._early_floor = self._last_tick_t - self.period - 1e-9
         return results
 
-    def _sample_complete(self) -> bool:
-        """Has every machine message now been accepted within the next tick's period?"""
+    def _sample_complete(self, t: float) -> bool:
+        """Has every machine message now been accepted within the next tick's period?
+
+        Only frames stamped after the last tick count: a late frame (stamped at that
+        tick) or one of an early tick's period must not pull the next tick forward too,
+        or ticks would run ahead of the frames.
+        """
         name = self.pipeline.last_accepted
-        if name not in self._sample_messages:
+        if name not in self._sample_messages or not t > self._last_tick_t:
             return False
         if self._seen_k != self._k:
             self._seen.clear()

@@ -1,0 +1,67 @@
+"""Replay speed: machine time through `replay` (as the CLI runs it) and through the naive loop.
+
+The log is simulated once (`simulated_log`), as benchmarks/replay_speed.py
+does; `replay_once` is exactly what `can-gateway replay LOG --out FILE` runs
+(read, decode, validate, features, batched model, supervisor, strategy,
+encode, decisions JSONL, here to /dev/null); `naive_replay_once` feeds the
+same log through python-can's LogReader into the naive gateway, frame by frame.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+
+def simulated_log(path: Path, machine_s: float, seed: int = 4242) -> tuple[Path, float, int]:
+    """Write a candump log of at least `machine_s` of simulated machine time; (path, seconds, frames)."""
+    from can_gateway.sim.buslog import write_bus_log
+    from can_gateway.sim.simulate import simulate
+
+    cycles = max(1, round(machine_s / 38))
+    while True:
+        result = simulate(cycles, seed)
+        if result.duration_s >= machine_s:
+            break
+        cycles = int(cycles * machine_s / result.duration_s) + 2
+    frames = write_bus_log(result, path)
+    return path, float(result.duration_s), frames
+
+
+def replay_once(log: Path, model: str | Path | None = None) -> tuple[float, int]:
+    """(wall seconds, decisions) of one `can-gateway replay LOG --out /dev/null`, model loaded."""
+    from can_gateway.adapters.logfile import read_frames
+    from can_gateway.cli.replay import REPLAY_BATCH, decision_line, replay_frames
+    from can_gateway.config import Settings
+    from can_gateway.runtime import build_pipeline
+
+    pipeline = build_pipeline(Settings(), model)  # model load is start-up, measured apart
+    start = time.perf_counter()
+    with open(os.devnull, "w") as sink:
+        write = sink.write
+
+        def on_decision(d: dict[str, Any]) -> None:
+            write(decision_line(d))
+
+        stats = replay_frames(
+            pipeline, read_frames(log), on_decision=on_decision, batch=REPLAY_BATCH, overlap=True
+        )
+    return time.perf_counter() - start, stats.decisions
+
+
+def naive_replay_once(log: Path, model: str | Path | None = None) -> tuple[float, int]:
+    """(wall seconds, commands) of the naive loop over the same log (python-can LogReader)."""
+    import can
+
+    from can_gateway.bench.naive import NaiveGateway
+    from can_gateway.paths import default_model
+
+    gateway = NaiveGateway(model or default_model())
+    start = time.perf_counter()
+    commands = 0
+    for msg in can.LogReader(str(log)):
+        if gateway.on_message(msg) is not None:
+            commands += 1
+    return time.perf_counter() - start, commands
