@@ -200,3 +200,18 @@ def test_example_log_replays_with_the_default_layouts_decisions(tmp_path, exampl
     )
     assert {d["phase"] for d in mapped} >= {"travel", "loading", "unloading"}
     assert runs["default"][1] == {0x0CFF2080} and runs["mapped"][1] == {0x0CFF504A}
+
+
+def test_shipped_example_log_is_what_simulate_writes(tmp_path, capsys):
+    """examples/integrator/bus.log is `simulate --cycles 2 --seed 7 --config gateway.toml`."""
+    from can_gateway.cli import main
+
+    args = ["simulate", "--out", str(tmp_path), "--cycles", "2", "--seed", "7"]
+    assert main([*args, "--config", str(EXAMPLE_TOML)]) == 0
+    assert (tmp_path / "bus.log").read_bytes() == (EXAMPLE / "bus.log").read_bytes()
+    assert (tmp_path / "truth.csv").read_bytes() == (EXAMPLE / "truth.csv").read_bytes()
+    capsys.readouterr()
+    bad = tmp_path / "nomap.toml"
+    bad.write_text("[gateway]\nsource_address = 0x80\n")
+    assert main([*args, "--config", str(bad)]) == 2
+    assert "no [mapping] section" in capsys.readouterr().err

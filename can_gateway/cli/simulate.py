@@ -54,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plot", action="store_true", help="also write DIR/signals.png (needs matplotlib)"
     )
+    parser.add_argument(
+        "--config",
+        help="settings TOML with a [mapping]: write bus.log in that integrator layout",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -95,8 +99,27 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     simulated = time.perf_counter() - started
+    mapped = None
+    if args.config:  # an integrator's layout (can_gateway.mapping), same machine values
+        from can_gateway.config import ConfigError, load_settings
+        from can_gateway.mapping import MappedCodec, MappingError
+
+        try:
+            settings = load_settings(args.config)
+            if settings.mapping is None:
+                raise CliError(f"{args.config}: no [mapping] section")
+            mapped = MappedCodec(settings.mapping, settings.gateway.dbc)
+        except (ConfigError, MappingError) as exc:
+            raise CliError(str(exc)) from None
     try:
-        frames = write_bus_log(result, out / "bus.log", channel=args.channel, seed=args.seed)
+        if mapped is not None:
+            from can_gateway.sim.mapped_log import write_mapped_log
+
+            frames = write_mapped_log(
+                result, mapped, out / "bus.log", channel=args.channel, seed=args.seed
+            )
+        else:
+            frames = write_bus_log(result, out / "bus.log", channel=args.channel, seed=args.seed)
         write_truth_csv(result, out / "truth.csv")
     except OSError as exc:
         raise CliError(f"cannot write into {out}: {exc.strerror}") from None
