@@ -332,7 +332,7 @@ class MappedCodec:
         self._by_std_id = {rx.message.frame_id: rx for rx in self._rx.values() if rx.pgn is None}
         cmd = mapping.command
         self.command = self._lookup(cmd.message, "command")
-        self._command_signals = {
+        self._command_signals: dict[str, str | None] = {
             "Phase": cmd.phase,
             "PhaseConfidence": cmd.confidence,
             "RegenEnable": cmd.regen,
@@ -340,9 +340,9 @@ class MappedCodec:
             "FaultCode": cmd.fault,
             "RecoveredEnergyCycle": cmd.energy,
         }
-        for canonical, name in self._command_signals.items():
-            if name is not None:
-                _signal(self.command, name, f"command.{canonical}")
+        for canonical, signal_name in self._command_signals.items():
+            if signal_name is not None:
+                _signal(self.command, signal_name, f"command.{canonical}")
         self._phase_raw = {
             v: cmd.phase_values[p.label] for v, p in ((int(p), p) for p in _phases())
         }
@@ -452,7 +452,7 @@ class MappedCodec:
             )
         values: dict[str, float] = {}
         for item in rx.inputs:
-            value = float(raw[item.signal])  # type: ignore[arg-type]
+            value = float(raw[item.signal])
             if not math.isfinite(value):
                 return Rejected(RejectReason.NOT_FINITE, name, item.signal)
             sig = rx.message.get_signal_by_name(item.signal)
@@ -475,7 +475,7 @@ class MappedCodec:
             counter = rx.alive
             rx.alive = (rx.alive + 1) & 0x0F
         elif rx.counter_signal is not None:
-            counter = int(raw[rx.counter_signal]) & 0x0F  # type: ignore[arg-type]
+            counter = int(raw[rx.counter_signal]) & 0x0F
         else:
             counter = e2e.read_counter(data)
         source = can_id & 0xFF if is_extended else 0xFE

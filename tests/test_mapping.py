@@ -215,3 +215,22 @@ def test_shipped_example_log_is_what_simulate_writes(tmp_path, capsys):
     bad.write_text("[gateway]\nsource_address = 0x80\n")
     assert main([*args, "--config", str(bad)]) == 2
     assert "no [mapping] section" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+def test_a_message_without_e2e_still_times_out(example_settings):
+    """CCVS1 has no counter and no CRC: silence it for 0.4 s and the gateway goes safe."""
+    pipeline = build_pipeline(example_settings)
+    assert pipeline.may_send(0x0CFF504A) and not pipeline.may_send(0x0CFF2080)
+    frames = list(read_frames(EXAMPLE / "bus.log"))
+    t0 = frames[0][0]
+    gap = (t0 + 20.0, t0 + 20.4)
+    kept = [f for f in frames if not (f[1] >> 8 & 0xFFFF == 0xFEF1 and gap[0] <= f[0] < gap[1])]
+    decisions: list[dict] = []
+    replay_frames(pipeline, kept[: len(kept) // 3], on_decision=decisions.append)
+    inside = [d for d in decisions if gap[0] + 0.08 <= d["t"] < gap[1]]
+    before = [d for d in decisions if gap[0] - 2.0 <= d["t"] < gap[0]]
+    assert inside and all(d["fault"] == "input_timeout" for d in inside)
+    assert all(d["phase"] == "unknown" and not d["regen"] for d in inside)
+    assert all(d["fault"] is None for d in before)
+    assert pipeline.monitor.counters()["event.CCVS1.timeout"] == 1
