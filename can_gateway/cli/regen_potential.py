@@ -450,6 +450,7 @@ def plot_energy_flows(
         ax2.set_ylabel("speed [km/h]")
         ax.set_xlabel("time in cycle [s] (gravel, experienced driver)")
         ax.set_ylabel("power [kW]")
+        ax.set_title("One cycle: recovery needs braking and lifting at the same moment")
         ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
