@@ -324,3 +324,33 @@ def test_install_builds_a_venv_that_finds_its_dbc_and_model_outside_the_checkout
     assert run.returncode == 0, run.stderr
     dbc, model = run.stdout.split()
     assert dbc.startswith(str(share)) and model.startswith(str(share))
+
+
+def _known_keys(binary: Path) -> set[str]:
+    """'Section.Key' names compiled into a systemd daemon (its gperf config tables)."""
+    data = binary.read_bytes()
+    return {
+        m.decode()
+        for m in re.findall(rb"(?<![A-Za-z0-9.])([A-Z][A-Za-z]+\.[A-Z][A-Za-z0-9]+)(?=\x00)", data)
+    }
+
+
+@pytest.mark.parametrize(
+    ("name", "daemons"),
+    [
+        ("80-can0.network", ("/lib/systemd/systemd-networkd", "/usr/lib/systemd/systemd-networkd")),
+        (
+            "80-can0.link",
+            ("/lib/systemd/systemd-udevd", "/usr/lib/systemd/systemd-udevd", "/bin/udevadm"),
+        ),
+    ],
+)
+def test_network_files_use_only_keys_the_installed_systemd_knows(
+    name: str, daemons: tuple[str, ...]
+) -> None:
+    binary = next((Path(d) for d in daemons if Path(d).is_file()), None)
+    if binary is None:
+        pytest.skip(f"none of {daemons} is installed")
+    known = _known_keys(binary)
+    used = {f"{section}.{key}" for section, keys in _ini(DEPLOY / name).items() for key in keys}
+    assert used and not used - known, f"{name}: {sorted(used - known)} unknown to {binary}"
