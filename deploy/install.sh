@@ -29,7 +29,7 @@ while [ $# -gt 0 ]; do
         --no-venv) VENV=0; shift ;;
         --no-start) START=0; shift ;;
         --destdir) DESTDIR=${2:?--destdir needs a directory}; START=0; shift 2 ;;
-        -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
         -*) echo "install.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
         *) SOURCE=$1; shift ;;
     esac
