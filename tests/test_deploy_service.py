@@ -209,6 +209,20 @@ def _sandbox_missing() -> str | None:
     return None
 
 
+def _hidden_by_the_sandbox(*paths: Path) -> list[str]:
+    """Of the checkout, the venv and the interpreter, those under /tmp, /var/tmp,
+    /home or /root (outermost only): the sandbox must keep them visible."""
+    masked = ("/tmp", "/var/tmp", "/home", "/root")
+    dirs = sorted(
+        {
+            str(p.resolve())
+            for p in paths
+            if str(p.resolve()).startswith(tuple(m + "/" for m in masked))
+        }
+    )
+    return [d for d in dirs if not any(d.startswith(other + "/") for other in dirs if other != d)]
+
+
 @pytest.mark.skipif(_sandbox_missing() is not None, reason=str(_sandbox_missing()))
 def test_runs_confined_like_the_unit(tmp_path: Path, model_path: Path, machine: Machine) -> None:
     """As deploy/can-gateway.service confines it: nobody, no capabilities,
@@ -224,7 +238,7 @@ def test_runs_confined_like_the_unit(tmp_path: Path, model_path: Path, machine: 
     for path in (data, *data.iterdir()):
         path.chmod(0o755 if path.is_dir() else 0o644)
     notify_socket = NotifyListener(abstract=True)
-    keep = [sys.base_prefix] if sys.base_prefix.startswith(("/root", "/home")) else []
+    keep = _hidden_by_the_sandbox(ROOT, Path(sys.prefix), Path(sys.base_prefix))
     sandbox = (
         "env",
         f"KEEP={':'.join(keep)}",
