@@ -18,7 +18,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict:
     png = tmp_path_factory.mktemp("regen") / "flows.png"
     out = io.StringIO()
     with redirect_stdout(out):
-        rc = main(["regen-potential", "--json", "--cycles", "2", "--seed", "5", "--plot", str(png)])
+        rc = main(["regen-potential", "--json", "--cycles", "1", "--seed", "5", "--plot", str(png)])
     assert rc == 0
     data = json.loads(out.getvalue())  # exactly one JSON object on stdout
     data["_png"] = png

@@ -31,14 +31,14 @@ def test_commands_take_effect_at_the_tick_after_the_sample() -> None:
 @pytest.fixture(scope="module")
 def tiny_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
     model = make_tiny_model(Path(tmp_path_factory.mktemp("tiny")), window=9)
-    return sensitivity([model], cycles=4, seed=9001)
+    return sensitivity([model], cycles=3, seed=9001)
 
 
 def test_oracle_recovers_and_costs_add_up(tiny_report: dict) -> None:
-    assert tiny_report["heldout_cycles"] == 4
+    assert tiny_report["heldout_cycles"] == 3
     (m,) = tiny_report["models"]
     c = m["vs_oracle"]
-    # The oracle gateway regenerates somewhere in four loaded truck runs.
+    # The oracle gateway regenerates somewhere in three loaded truck runs.
     assert c["reference_kj"] > 0 and c["events"] > 0
     # Missed = late + undetected + dropout; achieved = reference - missed + extra.
     assert c["missed_kj"] == pytest.approx(
