@@ -240,12 +240,24 @@ def _signal(message: Any, name: str, where: str) -> Any:
 class _Input:
     """How one canonical input is read from its integrator signal."""
 
-    __slots__ = ("canonical", "signal", "factor", "enum", "sign_message", "sign_signal", "negative")
+    __slots__ = (
+        "canonical",
+        "signal",
+        "minimum",
+        "maximum",
+        "factor",
+        "enum",
+        "sign_message",
+        "sign_signal",
+        "negative",
+    )
 
     def __init__(self, canonical: str, mapping: InputMapping, message: Any) -> None:
         self.canonical = canonical
         sig = _signal(message, mapping.signal, f"inputs.{canonical}")
         self.signal = sig.name
+        self.minimum = float(sig.minimum) if sig.minimum is not None else -math.inf
+        self.maximum = float(sig.maximum) if sig.maximum is not None else math.inf
         self.enum: dict[float, float] | None = None
         self.factor = 1.0
         if canonical == "DirectionSelector":
@@ -455,10 +467,7 @@ class MappedCodec:
             value = float(raw[item.signal])
             if not math.isfinite(value):
                 return Rejected(RejectReason.NOT_FINITE, name, item.signal)
-            sig = rx.message.get_signal_by_name(item.signal)
-            if (sig.minimum is not None and value < sig.minimum) or (
-                sig.maximum is not None and value > sig.maximum
-            ):
+            if not item.minimum <= value <= item.maximum:
                 return Rejected(RejectReason.OUT_OF_RANGE, name, f"{item.signal}={value}")
             if item.enum is not None:
                 value = item.enum.get(value, float(Direction.NOT_AVAILABLE))

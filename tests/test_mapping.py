@@ -234,3 +234,75 @@ def test_a_message_without_e2e_still_times_out(example_settings):
     assert all(d["phase"] == "unknown" and not d["regen"] for d in inside)
     assert all(d["fault"] is None for d in before)
     assert pipeline.monitor.counters()["event.CCVS1.timeout"] == 1
+
+
+@pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+def test_service_runs_the_example_mapping_on_the_virtual_bus(example_settings):
+    """Live path: acceptance filters on the mapped messages, commands in GW_CycleState from 0x4A."""
+    import asyncio
+    import io
+    import threading
+    import time
+    import uuid
+
+    import can
+
+    from can_gateway.logs import configure_logging
+    from can_gateway.service import GatewayService
+
+    channel = f"map-{uuid.uuid4().hex[:8]}"
+    settings = example_settings.model_copy(
+        update={
+            "bus": example_settings.bus.model_copy(
+                update={"interface": "virtual", "channel": channel}
+            )
+        }
+    )
+    decisions: list[dict] = []
+    service = GatewayService(
+        settings,
+        build_pipeline(settings),
+        log=configure_logging("warning", "json", io.StringIO()),
+        handle_signals=False,
+        on_tick=lambda r: decisions.append(r.decision),
+    )
+    assert settings.mapping is not None
+    codec = MappedCodec(settings.mapping)
+    machine = can.Bus(interface="virtual", channel=channel)
+    listener = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+
+    def play() -> None:
+        start = time.time()
+        result = simulate(1, 3, t0=start + 0.05)
+        for stamp, can_id, data in mapped_frames(result, codec, seed=1):
+            delay = stamp - time.time()
+            if (delay > 0 and stop.wait(delay)) or stop.is_set():
+                return
+            machine.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
+
+    async def run() -> int:
+        asyncio.get_running_loop().call_later(3.0, service.stop)
+        return await service.run()
+
+    player = threading.Thread(target=play, daemon=True)
+    player.start()
+    try:
+        assert asyncio.run(run()) == 0
+    finally:
+        stop.set()
+        player.join(2.0)
+    commands = []
+    while (msg := listener.recv(timeout=0)) is not None:
+        if msg.arbitration_id & 0xFFFF00 == 0xFF5000:
+            commands.append(msg)
+    machine.shutdown()
+    listener.shutdown()
+    assert len(commands) > 100
+    assert {m.arbitration_id for m in commands} == {0x0CFF504A}
+    assert all(e2e.checksum_ok(0xFF50, bytes(m.data)) for m in commands)
+    # the mapped inputs reach the model (a starved build machine may add a timeout or two)
+    valid = [d for d in decisions if d["fault"] is None and d["raw_phase"] != "unknown"]
+    mc = service.pipeline.monitor.counters()
+    assert len(valid) > 10, {k: v for k, v in mc.items() if "sample" in k or "event" in k}
+    assert not service.pipeline.counters.rejected
