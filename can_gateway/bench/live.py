@@ -114,6 +114,8 @@ class LiveRun:
     machine_frames_sent: int = 0
     machine_frames_lost: int = 0
     cpu_percent: float = 0.0
+    deadline_commands: int = 0  # commands that answered no new machine frame
+    early_tick_fraction: float = float("nan")  # gateway: ticks run on a completed sample
 
     def percentile(self, q: float) -> float:
         return float(np.percentile(self.latencies_us, q)) if self.latencies_us else float("nan")
@@ -136,17 +138,27 @@ class LiveRun:
 
 def _latencies(
     machine: list[tuple[float, int]], commands: list[float], since: float
-) -> list[float]:
-    """Command stamp minus the send instant of the last machine frame before it, in us."""
+) -> tuple[list[float], int]:
+    """Command stamp minus the send instant of the last machine frame before it, in us.
+
+    A command with no machine frame since the previous command answers no frame (a
+    deadline tick while the machine's sender thread was held up): not counted, but
+    returned as the second value.
+    """
     times = np.array([t for t, _ in machine])
     out = []
+    unanswered = 0
+    previous = -1
     for c in commands:
         if c < since:
             continue
         i = int(np.searchsorted(times, c)) - 1
-        if i >= 0:
-            out.append((c - times[i]) * 1e6)
-    return out
+        if i < 0 or i == previous:
+            unanswered += 1
+            continue
+        previous = i
+        out.append((c - times[i]) * 1e6)
+    return out, unanswered
 
 
 _MACHINES: dict[int, Any] = {}
@@ -271,16 +283,22 @@ def run_live(
         command_stamps.append(msg.timestamp)
     traffic_bus.shutdown()
     in_window = [c for c in command_stamps if measured_from <= c <= measured_to]
+    latencies, unanswered = _latencies(machine_sent, in_window, measured_from)
+    early = float("nan")
+    if service is not None and service.pipeline.counters.ticks:
+        early = service.driver.early_ticks / service.pipeline.counters.ticks
     samples = sum(1 for t, _ in machine_sent if measured_from <= t <= measured_to) // 2
     return LiveRun(
         kind=kind,
         background_fps_requested=background_fps,
         background_fps=background.achieved_fps,
         duration_s=duration_s,
-        latencies_us=_latencies(machine_sent, in_window, measured_from),
+        latencies_us=latencies,
         commands=len(in_window),
         samples=samples,
         machine_frames_sent=player.frames_sent,
         machine_frames_lost=max(0, lost),
         cpu_percent=100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+        deadline_commands=unanswered,
+        early_tick_fraction=early,
     )

@@ -26,7 +26,7 @@ LOADS = (0.0, 0.5, 1.0)  # background traffic, fraction of a full 1 Mbit/s bus
 @dataclass(frozen=True)
 class Plan:
     repetitions: int = 5
-    live_s: float = 8.0
+    live_s: float = 6.0
     cpu_s: float = 8.0
     max_fps_s: float = 4.0
     max_fps_ladder: tuple[float, ...] = (7600.0, 15200.0, 30400.0, 60800.0)
@@ -39,11 +39,12 @@ class Plan:
 FULL = Plan()
 QUICK = Plan(
     live_s=2.0,
-    cpu_s=3.0,
+    cpu_s=2.0,
     max_fps_s=2.0,
     max_fps_ladder=(7600.0, 15200.0, 30400.0),
-    replay_machine_s=300.0,
-    naive_replay_machine_s=120.0,
+    replay_machine_s=180.0,
+    naive_replay_machine_s=90.0,
+    warmup_s=0.6,
 )
 TINY = Plan(  # the tests' plumbing check: every key, no meaningful figure
     repetitions=1,
@@ -121,6 +122,8 @@ def run_suite(
                     [r.commands / r.samples if r.samples else float("nan") for r in rs]
                 ),
                 "machine_frames_lost": sum(r.machine_frames_lost for r in rs),
+                "deadline_commands": sum(r.deadline_commands for r in rs),
+                "early_tick_fraction": _median([r.early_tick_fraction for r in rs]),
                 "cpu_percent": _median([r.cpu_percent for r in rs]),
                 "runs": len(rs),
             }
@@ -241,13 +244,14 @@ def format_report(results: dict[str, Any]) -> str:
     lines = [
         "end-to-end latency, completing machine frame -> command frame (virtual bus), medians:",
         f"{'pipeline':10} {'load':>6} {'bg frames/s':>12} {'p50 us':>9} {'p99 us':>9} {'max us':>9}"
-        f" {'cmd/sample':>10} {'lost':>5} {'CPU %':>6}",
+        f" {'cmd/sample':>10} {'lost':>5} {'no-frame':>8} {'CPU %':>6}",
     ]
     for row in results["table"]:
         lines.append(
             f"{row['pipeline']:10} {row['load_percent']:5.0f}% {row['background_fps']:12.0f}"
             f" {row['p50_us']:9.0f} {row['p99_us']:9.0f} {row['max_us']:9.0f}"
-            f" {row['commands_per_sample']:10.2f} {row['machine_frames_lost']:5d} {row['cpu_percent']:6.1f}"
+            f" {row['commands_per_sample']:10.2f} {row['machine_frames_lost']:5d}"
+            f" {row['deadline_commands']:8d} {row['cpu_percent']:6.1f}"
         )
     ok = verdicts(results)
 
