@@ -110,3 +110,25 @@ def test_unknown_interface_is_one_line(capsys):
 @pytest.mark.parametrize("seconds", ["0", "-1"])
 def test_seconds_must_be_positive(capsys, seconds):
     assert main(["doctor", "--interface", "virtual", "--channel", "x", "--seconds", seconds]) == 2
+
+
+def test_a_unit_mistake_shows_as_implausible_values(tmp_path):
+    """Pressures mapped as bar although the bus sends kPa: the doctor says the values leave the plausible range."""
+    text = EXAMPLE_TOML.read_text().replace(
+        'signal = "TiltCylDeltaP"          # kPa', 'signal = "TiltCylDeltaP"\nunit = "bar"  #'
+    )
+    (tmp_path / "gateway.toml").write_text(text)
+    (tmp_path / "integrator.dbc").write_text((EXAMPLE_TOML.parent / "integrator.dbc").read_text())
+    right = MappedCodec(load_settings(EXAMPLE_TOML, environ={}).mapping)  # type: ignore[arg-type]
+    wrong = load_settings(tmp_path / "gateway.toml", environ={}).mapping
+    assert wrong is not None
+    survey = BusSurvey(MappedCodec(wrong))
+    result = simulate(1, 4)
+    for t, can_id, data in mapped_frames(result, right, seed=2):
+        if t - result.t[0] > 30.0:
+            break
+        survey.on_frame(t, can_id, data)
+    _, problems = survey.report(30.0)
+    assert len(problems) == 1, problems
+    assert problems[0].startswith("HYD_Pressures: BucketCylPressureDiff ")
+    assert "leaves the plausible -400 .. 400 bar (unit or scaling wrong?)" in problems[0]

@@ -306,3 +306,21 @@ def test_service_runs_the_example_mapping_on_the_virtual_bus(example_settings):
     mc = service.pipeline.monitor.counters()
     assert len(valid) > 10, {k: v for k, v in mc.items() if "sample" in k or "event" in k}
     assert not service.pipeline.counters.rejected
+
+
+def test_any_database_cantools_loads_kcd(tmp_path):
+    """The same bus described as KCD instead of DBC: same mapping, same decoded values."""
+    import cantools
+
+    db = cantools.database.load_file(str(EXAMPLE / "integrator.dbc"))
+    (tmp_path / "integrator.kcd").write_text(db.as_kcd_string())
+    text = EXAMPLE_TOML.read_text().replace('dbc = "integrator.dbc"', 'dbc = "integrator.kcd"')
+    (tmp_path / "gateway.toml").write_text(text)
+    kcd = load_settings(tmp_path / "gateway.toml", environ={}).mapping
+    dbc = load_settings(EXAMPLE_TOML, environ={}).mapping
+    assert kcd is not None and dbc is not None
+    a, b = MappedCodec(dbc), MappedCodec(kcd)
+    assert b.path.suffix == ".kcd"
+    frames = list(read_frames(EXAMPLE / "bus.log"))[:600]
+    for f in frames:
+        assert a.decode(f[1], f[2]) == b.decode(f[1], f[2])

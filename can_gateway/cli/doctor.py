@@ -79,10 +79,14 @@ class BusSurvey:
 
         self._pgn_of = e2e.pgn_of
         self._command_pgn = e2e.pgn_of(codec.command.frame_id)
-        self._units = {}
         from can_gateway.core.signals import INPUT_UNITS
 
         self._units = dict(INPUT_UNITS)
+        from can_gateway.core.monitor import default_message_specs
+
+        self._limits: dict[str, Any] = {}
+        for spec in default_message_specs().values():
+            self._limits.update(spec.signals)  # what the input monitor will accept
 
     def on_frame(
         self,
@@ -196,7 +200,14 @@ class BusSurvey:
                     f"{name}: {implausible} frames with values outside the database range"
                 )
             for signal, (lo, hi) in traffic.values.items():
-                lines.append(f"  {signal}: {lo:.4g} .. {hi:.4g} {self._units.get(signal, '')}")
+                unit = self._units.get(signal, "")
+                lines.append(f"  {signal}: {lo:.4g} .. {hi:.4g} {unit}")
+                limits = self._limits.get(signal)
+                if limits is not None and (lo < limits.minimum or hi > limits.maximum):
+                    problems.append(
+                        f"{name}: {signal} {lo:.4g} .. {hi:.4g} {unit} leaves the plausible "
+                        f"{limits.minimum:g} .. {limits.maximum:g} {unit} (unit or scaling wrong?)"
+                    )
         cmd = self.codec.command
         if self.command.stamps:
             rate, _, _ = _rate(self.command.stamps, span)
