@@ -30,6 +30,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from can_gateway.core import e2e
 from can_gateway.core.signals import (
     COMMAND_MESSAGE,
     INPUT_SIGNALS,
@@ -279,12 +280,28 @@ class _Input:
         self.negative = frozenset(mapping.sign_from.negative) if mapping.sign_from else frozenset()
 
 
+def _field(sig: Any) -> tuple[int, int, int, float, float] | None:
+    """(start, mask, sign bit, scale, offset) of a little-endian integer signal, else None."""
+    if sig.byte_order != "little_endian" or sig.is_float or sig.multiplexer_ids:
+        return None
+    sign_bit = (1 << (sig.length - 1)) if sig.is_signed else 0
+    return sig.start, (1 << sig.length) - 1, sign_bit, sig.scale, sig.offset
+
+
 class _Message:
-    __slots__ = ("message", "name", "pgn", "settings", "inputs", "counter_signal", "alive", "signs")
+    __slots__ = (
+        "message",
+        "name",
+        "pgn",
+        "settings",
+        "inputs",
+        "counter_signal",
+        "alive",
+        "signs",
+        "fields",
+    )
 
     def __init__(self, message: Any, settings: MessageMapping) -> None:
-        from can_gateway.core import e2e
-
         self.message = message
         self.name = message.name
         self.pgn = e2e.pgn_of(message.frame_id) if message.is_extended_frame else None
@@ -295,6 +312,35 @@ class _Message:
             _signal(message, self.counter_signal, f"messages.{self.name}.counter")
         self.alive = 0  # stands in for a counter when the message has none
         self.signs: list[tuple[str, str]] = []  # (sign signal, canonical input) read from here
+        # signal -> bit field, for the straight decode; None: cantools decodes this message
+        self.fields: dict[str, tuple[int, int, int, float, float]] | None = None
+
+    def compile(self) -> None:
+        """Bit fields of the signals decode reads, when all are plain little-endian integers."""
+        if self.message.is_multiplexed() or self.message.is_container:
+            return
+        wanted = [i.signal for i in self.inputs] + [name for name, _ in self.signs]
+        if self.counter_signal is not None:
+            wanted.append(self.counter_signal)
+        fields = {}
+        for name in wanted:
+            field = _field(self.message.get_signal_by_name(name))
+            if field is None:
+                return
+            fields[name] = field
+        self.fields = fields
+
+    def read(self, data: bytes | bytearray) -> dict[str, float]:
+        """The wanted signals' physical values (raw * scale + offset, as cantools computes them)."""
+        assert self.fields is not None
+        raw = int.from_bytes(data, "little")
+        out = {}
+        for name, (start, mask, sign_bit, scale, offset) in self.fields.items():
+            v = (raw >> start) & mask
+            if sign_bit and v & sign_bit:
+                v -= sign_bit << 1
+            out[name] = v * scale + offset
+        return out
 
 
 class MappedCodec:
@@ -309,7 +355,10 @@ class MappedCodec:
         import cantools
         from cantools.database.can import Database
 
+        from can_gateway.adapters.codec import Decoded, Rejected, RejectReason
         from can_gateway.paths import default_dbc
+
+        self._result_types = (Decoded, Rejected, RejectReason)  # adapters import cantools: lazily
 
         path = mapping.resolve(mapping.dbc) or (Path(dbc_path) if dbc_path else default_dbc())
         try:
@@ -340,6 +389,8 @@ class MappedCodec:
             if name not in self._rx:
                 raise MappingError(f"messages.{name}: carries no mapped input")
         self._sign_state: dict[str, bool | None] = dict.fromkeys(INPUT_SIGNALS)
+        for rx in self._rx.values():
+            rx.compile()
         self._by_pgn = {rx.pgn: rx for rx in self._rx.values() if rx.pgn is not None}
         self._by_std_id = {rx.message.frame_id: rx for rx in self._rx.values() if rx.pgn is None}
         cmd = mapping.command
@@ -426,8 +477,7 @@ class MappedCodec:
         is_remote: bool = False,
         is_error: bool = False,
     ) -> Any:
-        from can_gateway.adapters.codec import Decoded, Rejected, RejectReason
-        from can_gateway.core import e2e
+        Decoded, Rejected, RejectReason = self._result_types
 
         if is_error:
             return Rejected(RejectReason.ERROR_FRAME)
@@ -444,14 +494,18 @@ class MappedCodec:
         settings = rx.settings
         if settings.crc and rx.pgn is not None and not e2e.checksum_ok(rx.pgn, data):
             return Rejected(RejectReason.BAD_CRC, name)
-        try:
-            raw = rx.message.decode(
-                bytes(data), decode_choices=False, scaling=True, allow_truncated=False
-            )
-        except Exception as exc:  # cantools raises several types; all mean "undecodable"
-            return Rejected(RejectReason.DECODE_ERROR, name, str(exc).splitlines()[0][:80])
-        if not isinstance(raw, dict):
-            return Rejected(RejectReason.DECODE_ERROR, name, "container message")
+        raw: Any
+        if rx.fields is not None:
+            raw = rx.read(data)
+        else:
+            try:
+                raw = rx.message.decode(
+                    bytes(data), decode_choices=False, scaling=True, allow_truncated=False
+                )
+            except Exception as exc:  # cantools raises several types; all mean "undecodable"
+                return Rejected(RejectReason.DECODE_ERROR, name, str(exc).splitlines()[0][:80])
+            if not isinstance(raw, dict):
+                return Rejected(RejectReason.DECODE_ERROR, name, "container message")
         for sign_signal, canonical in rx.signs:
             value = raw.get(sign_signal)
             self._sign_state[canonical] = (
@@ -498,8 +552,6 @@ class MappedCodec:
         clipped to the integrator signal's range; signals the mapping does not use get
         0 (or their minimum), unused bits are 1 (J1939 "not available").
         """
-        from can_gateway.core import e2e
-
         rx = self._rx[name]
         message = rx.message
         data = {sig.name: _neutral(sig) for sig in message.signals}
@@ -532,8 +584,6 @@ class MappedCodec:
 
     def encode(self, name: str, values: dict[str, float], counter: int) -> bytes:
         """Canonical command values (GW_PhaseCommand names) -> the integrator's command frame."""
-        from can_gateway.core import e2e
-
         if name not in (COMMAND_MESSAGE, self.command_message):
             raise KeyError(f"{name}: the mapped codec encodes only the command")
         cmd = self.mapping.command

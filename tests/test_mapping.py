@@ -324,3 +324,17 @@ def test_any_database_cantools_loads_kcd(tmp_path):
     frames = list(read_frames(EXAMPLE / "bus.log"))[:600]
     for f in frames:
         assert a.decode(f[1], f[2]) == b.decode(f[1], f[2])
+
+
+def test_bit_field_decode_equals_cantools_on_random_payloads(example_codec):
+    """The straight bit-field read gives cantools' values for every mapped message."""
+    import random
+
+    rng = random.Random(5)
+    for rx in example_codec._rx.values():
+        assert rx.fields is not None
+        for _ in range(300):
+            data = bytes(rng.randrange(256) for _ in range(8))
+            reference = rx.message.decode(data, decode_choices=False, scaling=True)
+            for name, value in rx.read(data).items():
+                assert value == reference[name], (rx.name, name, data.hex())
