@@ -20,6 +20,7 @@ What every test holds (besides its own figures):
 
 from __future__ import annotations
 
+import functools
 import math
 import random
 from dataclasses import dataclass, field
@@ -331,13 +332,18 @@ def test_short_and_long_frames(model_path, log_frames, ids):
     assert pipeline.counters.rejected == {"wrong_length": injected.count("wrong_length")}
 
 
-def _with_raw(f: Frame, message: str, start_bit: int, raw: int) -> bytes:
-    """The frame with a 16-bit signal set to `raw`, counter kept and CRC recomputed."""
+@functools.cache
+def _pgn(message: str) -> int:
     from can_gateway.adapters.codec import Codec
 
+    return Codec().pgn(message)
+
+
+def _with_raw(f: Frame, message: str, start_bit: int, raw: int) -> bytes:
+    """The frame with a 16-bit signal set to `raw`, counter kept and CRC recomputed."""
     data = bytearray(f.data)
     data[start_bit // 8 : start_bit // 8 + 2] = (raw & 0xFFFF).to_bytes(2, "little")
-    return e2e.protect(Codec().pgn(message), data, e2e.read_counter(data))
+    return e2e.protect(_pgn(message), data, e2e.read_counter(data))
 
 
 def test_out_of_range_values_with_a_good_crc(model_path, log_frames, ids):

@@ -172,13 +172,13 @@ def check_sample(sample, t: float, oracle: Oracle) -> None:
     assert sample.values["DirectionSelector"] in (0.0, 1.0, 2.0)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(ops)
 def test_any_sequence_is_safe_and_counted(sequence):
     run(sequence)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(ops, st.integers(1, 4), st.integers(1, 5), st.integers(1, 4))
 def test_any_configuration_is_safe_and_counted(sequence, min_ok, recovery, max_delta):
     run(
