@@ -7,7 +7,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from can_gateway.train.dataset import DataConfig
@@ -52,7 +52,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--lr", type=float, default=1e-3, help="initial learning rate (x0.9 per epoch)"
     )
     parser.add_argument(
-        "--time-budget", type=float, default=None, help="stop a run after about this many seconds"
+        "--time-budget",
+        type=float,
+        default=None,
+        help="stop a run after about this many CPU seconds",
+    )
+    parser.add_argument(
+        "--patience",
+        type=int,
+        default=5,
+        help="epochs without a better validation cost before stopping",
     )
     parser.add_argument(
         "--threads", type=int, default=2, help="torch threads for a single run (at most 2)"
@@ -86,6 +95,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="end the whole matrix within this many minutes",
+    )
+    parser.add_argument(
+        "--skip",
+        default="",
+        help="matrix runs not to train, comma-separated (e.g. crdnn_2lstm_w25)",
+    )
+    parser.add_argument(
+        "--add-checkpoint",
+        type=Path,
+        action="append",
+        default=[],
+        help="a checkpoint trained apart on the same data to add to the matrix report (repeatable)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the rows of the existing REPORTS/matrix.json, train only the rest",
     )
     parser.add_argument("--smoke", action="store_true", help="tiny data and 2 epochs (CI)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -133,6 +159,7 @@ def _check_driver(name: str) -> None:
 
 
 def _run_matrix(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epochs: int) -> int:
+    from can_gateway.cli import CliError
     from can_gateway.train.matrix import matrix_jobs, run_matrix
 
     runs_dir = args.runs_dir or (
@@ -149,8 +176,30 @@ def _run_matrix(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
         seed=args.train_seed,
         deadline_unix=None if args.deadline_min is None else time.time() + 60 * args.deadline_min,
     )
+    from can_gateway.train.matrix import result_from_checkpoint
+
+    previous: list[dict[str, Any]] = []
+    wall_before = 0.0
+    matrix_json = args.reports / "matrix.json"
+    if args.resume and matrix_json.is_file():
+        old = json.loads(matrix_json.read_text())
+        previous = [r for r in old.get("runs", []) if "skipped" not in r]
+        wall_before = float(old.get("wall_seconds", 0.0))
+    for ckpt in args.add_checkpoint:
+        if not ckpt.is_file():
+            raise CliError(f"checkpoint {ckpt} does not exist")
+        row = result_from_checkpoint(ckpt, data, cache_dir, runs_dir)
+        previous = [r for r in previous if r["name"] != row["name"]] + [row]
+    have = {r["name"] for r in previous}
+    skip = {s.strip() for s in args.skip.split(",") if s.strip()} | have
     results = run_matrix(
-        jobs, args.reports, workers=max(1, min(args.workers, 2)), progress=not args.quiet
+        [j for j in jobs if j.name not in skip],
+        args.reports,
+        workers=max(1, min(args.workers, 2)),
+        progress=not args.quiet,
+        previous=previous,
+        wall_before_s=wall_before,
+        template=jobs[0],
     )
     for r in results:
         if "skipped" in r:
@@ -179,6 +228,7 @@ def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
     tcfg = TrainConfig(
         lr=args.lr,
         max_epochs=epochs,
+        patience=args.patience,
         time_budget_s=args.time_budget,
         seed=args.train_seed,
         threads=args.threads,

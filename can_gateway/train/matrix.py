@@ -147,6 +147,46 @@ def run_job(job: Job, progress: bool = True) -> dict[str, Any]:
     }
 
 
+def result_from_checkpoint(
+    ckpt_path: Path, data_cfg: DataConfig, cache_dir: Path, runs_dir: Path
+) -> dict[str, Any]:
+    """A matrix row for a model trained outside the matrix (same data, same split), e.g. a shipped one."""
+    from can_gateway.train.export import load_checkpoint
+    from can_gateway.train.models import count_parameters
+
+    model, cfg, spec, ckpt = load_checkpoint(ckpt_path)
+    data = build_split(load_recordings(data_cfg, cache_dir), data_cfg, cfg.window, spec.lookahead)
+    if data.spec != spec:
+        raise ValueError(f"{ckpt_path} was trained on another data split than this matrix")
+    metrics, preds = evaluate_tests(model, data)
+    name = run_name(cfg.arch, cfg.window)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, Any] = {f"{k}.pred": v for k, v in preds.items()}
+    for k, ws in data.tests.items():
+        arrays[f"{k}.y"], arrays[f"{k}.t"] = ws.y, ws.t
+    np.savez_compressed(runs_dir / f"{name}.predictions.npz", **arrays)
+    tr = ckpt.get("training", {})
+    history = list(tr.get("history", []))
+    prev = tr.get("continued_from")
+    note = "dedicated run (shipped model)"
+    if prev:
+        note += f", continued from {prev.get('epochs_run')} epochs on an earlier simulator version"
+    return {
+        "name": name,
+        "arch": cfg.arch,
+        "window": cfg.window,
+        "parameters": count_parameters(model),
+        "seconds": tr.get("seconds", 0.0),
+        "cpu_seconds": tr.get("cpu_seconds", 0.0),
+        "epochs_run": tr.get("epochs_run", len(history)),
+        "best_epoch": tr.get("best_epoch", 0),
+        "stop_reason": f"{tr.get('stop_reason', '')}; {note}",
+        "history": history,
+        "metrics": metrics,
+        "checkpoint": str(ckpt_path),
+    }
+
+
 def matrix_jobs(
     data: DataConfig,
     cache_dir: Path,
@@ -182,17 +222,24 @@ def matrix_jobs(
 
 
 def run_matrix(
-    jobs: list[Job], reports_dir: Path, workers: int = 2, progress: bool = True
+    jobs: list[Job],
+    reports_dir: Path,
+    workers: int = 2,
+    progress: bool = True,
+    previous: list[dict[str, Any]] | None = None,
+    wall_before_s: float = 0.0,
+    template: Job | None = None,
 ) -> list[dict[str, Any]]:
+    """Run `jobs`; rows in `previous` (an earlier run, models trained apart) join the report."""
     from tqdm import tqdm
 
+    results: list[dict[str, Any]] = list(previous or [])
     if not jobs:
-        return []
+        return _finish(reports_dir, results, template, wall_before_s)
     Path(jobs[0].runs_dir).mkdir(parents=True, exist_ok=True)
     load_recordings(jobs[0].data, Path(jobs[0].cache_dir))  # simulate once, before the workers
     ctx = mp.get_context("spawn")
     counter = ctx.Value("i", 0)
-    results: list[dict[str, Any]] = []
     start = time.perf_counter()
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=(counter,)
@@ -204,13 +251,21 @@ def run_matrix(
             bar.update(1)
             _write_partial(reports_dir, results)
         bar.close()
-    wall = time.perf_counter() - start
+    return _finish(reports_dir, results, jobs[0], wall_before_s + time.perf_counter() - start)
+
+
+def _finish(
+    reports_dir: Path, results: list[dict[str, Any]], job: Job | None, wall: float
+) -> list[dict[str, Any]]:
+    done = {r["name"] for r in results if "skipped" not in r}
+    results = [r for r in results if "skipped" not in r or r["name"] not in done]
     order = {
         run_name(a, w): i
         for i, (a, w) in enumerate((a, w) for a in (*CRDNN_ARCHS, "dnn") for w in WINDOWS)
     }
     results.sort(key=lambda r: order.get(r["name"], 99))
-    write_report(reports_dir, results, jobs[0], wall)
+    if job is not None:
+        write_report(reports_dir, results, job, wall)
     return results
 
 
