@@ -117,6 +117,10 @@ def test_live_on_the_virtual_bus_equals_replay_of_what_it_received():
     ) >= 3
     replay: list[dict] = []
     replay_frames(
-        build_pipeline(settings), received, on_decision=replay.append, start_t=first_tick[0] - 0.02
+        build_pipeline(settings),
+        received,
+        on_decision=replay.append,
+        start_t=first_tick[0] - 0.02,
+        end_t=live[-1]["t"] + 0.02,
     )
     assert replay[: len(live)] == live

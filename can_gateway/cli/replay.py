@@ -75,6 +75,7 @@ def replay_frames(
     on_command: Callable[[float, int, bytes], None] | None = None,
     realtime: bool = False,
     start_t: float | None = None,
+    end_t: float | None = None,
     batch: int = 1,
     overlap: bool = False,
     sleep: Callable[[float], None] = time.sleep,
@@ -82,8 +83,9 @@ def replay_frames(
 ) -> ReplayStats:
     """Feed frames (t, can_id, data, is_extended, is_remote, is_error) through a TickDriver.
 
-    `start_t` anchors the tick grid before the first frame (to reproduce a live
-    run that started ticking before its first frame arrived).
+    `start_t` anchors the tick grid before the first frame and `end_t` ticks on
+    after the last one, to reproduce a live run that ticked before its first
+    frame and after its last.
     """
     from can_gateway.pipeline import TickDriver
 
@@ -120,6 +122,8 @@ def replay_frames(
         if results:
             emit(results)
         stats.last_t = t
+    if end_t is not None:
+        emit(driver.advance(end_t))
     emit(driver.finish())
     stats.wall_s = clock() - wall0
     stats.events = pipeline.drain_events()
