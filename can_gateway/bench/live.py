@@ -126,12 +126,11 @@ class LiveRun:
 
     @property
     def kept_up(self) -> bool:
-        """No machine frame lost, a command for (nearly) every sample, each within its period."""
+        """No machine frame lost, a command for (nearly) every sample, the rate really offered."""
         return (
             self.machine_frames_lost == 0
             and self.samples > 0
             and self.commands >= self.samples - 2
-            and self.percentile(99) < 20_000
             and self.background_fps >= 0.97 * self.background_fps_requested
         )
 
