@@ -1,6 +1,6 @@
 """Helpers for the tests that run on real kernel SocketCAN (vcan0/vcan1).
 
-`tests/vcan/run` boots a VM, brings the links up and sets CAN_GATEWAY_VCAN=1;
+`tests/vcan/run` boots a VM, brings the links up and sets VCAN_IN_VM=1;
 there a missing link is a failure. Anywhere else (a developer's `pytest -m
 vcan` on a kernel without CAN) the vcan tests skip with a pointer to the harness.
 
@@ -24,11 +24,14 @@ from pathlib import Path
 
 import pytest
 
-IN_VM = os.environ.get("CAN_GATEWAY_VCAN") == "1"
+from .prepare import Scenario, prepare
+
+IN_VM = os.environ.get("VCAN_IN_VM") == "1"
 ROOT = Path(__file__).resolve().parents[2]
 DBC = ROOT / "dbc" / "wheel_loader.dbc"
 # The emulated VM is 10-30x slower than the host: generous waits, no timings.
 SLOW = 1.0
+TEST_TIMEOUT_S = 240
 
 
 def link_exists(name: str) -> bool:
@@ -48,13 +51,32 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     reason = "needs kernel SocketCAN vcan0/vcan1: run `bash tests/vcan/run`"
     have_links = link_exists("vcan0") and link_exists("vcan1")
     for item in items:
-        if "vcan" in item.keywords and not have_links:
+        if item.get_closest_marker("vcan") and not have_links:
             item.add_marker(pytest.mark.skip(reason=reason))
 
 
 @pytest.fixture(autouse=True)
+def _deadline(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A hung vcan test fails alone instead of eating the VM's whole time budget."""
+    if not request.node.get_closest_marker("vcan"):
+        yield
+        return
+
+    def expire(signum: int, frame: object) -> None:
+        raise TimeoutError(f"{request.node.name} ran longer than {TEST_TIMEOUT_S} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(TEST_TIMEOUT_S)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.fixture(autouse=True)
 def _links_up(request: pytest.FixtureRequest) -> None:
-    if "vcan" in request.keywords:
+    if request.node.get_closest_marker("vcan"):
         for name in ("vcan0", "vcan1"):
             assert link_exists(name), f"{name} is not up"
             # a test that took a link down and failed must not break the next one
@@ -101,26 +123,25 @@ def wait_until(condition: Callable[[], bool], timeout: float, what: str) -> None
 
 
 class Candump:
-    """`candump -L LINK[,filters]` in the background, read line by line.
+    """`candump -L [options] LINK[,filters]` in the background, read line by line.
 
     Ready once the kernel lists its socket as a receiver, so nothing sent
-    afterwards is missed. `stop(expect=N)` waits for N frames (or, without N,
-    for the link to go quiet) before it stops candump.
+    afterwards is missed. `stop(expect=N)` waits for N frames before it stops
+    candump (the gateway never goes quiet: it sends every 20 ms).
     """
 
-    def __init__(self, link: str, *filters: str) -> None:
+    def __init__(self, link: str, *filters: str, options: tuple[str, ...] = ()) -> None:
         self.link = link
         before = receivers_on(link)
         spec = ",".join((link, *filters))
         # stdbuf: candump's stdout is a pipe, make it flush every line
         self.proc = subprocess.Popen(
-            ["stdbuf", "-oL", "candump", "-L", spec],
+            ["stdbuf", "-oL", "candump", "-L", *options, spec],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
         self._lines: list[str] = []
-        self._last_line_at = time.monotonic()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         wait_until(lambda: receivers_on(link) > before, 20 * SLOW, f"candump on {link}")
@@ -130,7 +151,6 @@ class Candump:
         for line in self.proc.stdout:
             if line.strip():
                 self._lines.append(line)
-                self._last_line_at = time.monotonic()
 
     @property
     def count(self) -> int:
@@ -139,12 +159,24 @@ class Candump:
     def frames(self) -> list[LoggedFrame]:
         return [LoggedFrame.parse(line) for line in list(self._lines)]
 
-    def stop(self, expect: int | None = None, quiet: float = 2.0 * SLOW) -> list[LoggedFrame]:
+    def stop(
+        self,
+        expect: int | None = None,
+        match: Callable[[LoggedFrame], bool] | None = None,
+        linger: float = 1.0,
+    ) -> list[LoggedFrame]:
+        """Stop once `expect` frames (those `match` accepts) arrived, at most 60 s; else after `linger` s."""
         if expect is not None:
-            with contextlib.suppress(AssertionError):  # the comparison below says what is missing
-                wait_until(lambda: self.count >= expect, 20 * SLOW, f"{expect} frames")
+
+            def arrived() -> bool:
+                return sum(1 for f in self.frames() if match is None or match(f)) >= expect
+
+            with contextlib.suppress(
+                AssertionError
+            ):  # the caller's comparison says what is missing
+                wait_until(arrived, 60 * SLOW, f"{expect} frames")
         else:
-            wait_until(lambda: time.monotonic() - self._last_line_at > quiet, 120 * SLOW, "quiet")
+            time.sleep(linger)
         self.proc.send_signal(signal.SIGINT)
         _, err = self.proc.communicate(timeout=20 * SLOW)
         self._reader.join(timeout=5)
@@ -157,8 +189,8 @@ def candump() -> Iterator[type[Candump]]:
     started: list[Candump] = []
 
     class Tracked(Candump):
-        def __init__(self, link: str, *filters: str) -> None:
-            super().__init__(link, *filters)
+        def __init__(self, link: str, *filters: str, options: tuple[str, ...] = ()) -> None:
+            super().__init__(link, *filters, options=options)
             started.append(self)
 
     yield Tracked
@@ -166,6 +198,15 @@ def candump() -> Iterator[type[Candump]]:
         if dump.proc.poll() is None:
             dump.proc.kill()
             dump.proc.wait()
+
+
+@pytest.fixture(scope="session")
+def scenario(tmp_path_factory: pytest.TempPathFactory) -> Scenario:
+    """Simulated log, model and replay results; made on the host by tests/vcan/run."""
+    prepared = os.environ.get("VCAN_DATA")
+    if prepared:
+        return Scenario.load(Path(prepared))
+    return prepare(tmp_path_factory.mktemp("vcan-data"))
 
 
 @pytest.fixture

@@ -21,18 +21,23 @@ for link in vcan0 vcan1; do
     ip link add dev "$link" type vcan || { echo "ip link add $link failed"; exit 91; }
     ip link set up "$link" || exit 91
 done
+ip link set up lo  # for the gateway's metrics endpoint listens on 127.0.0.1
 ip -brief link show type vcan
 stamp "vcan0/vcan1 up"
 
 mkdir -p "$OUT/tmp"
-export CAN_GATEWAY_VCAN=1 TMPDIR="$OUT/tmp" HOME="$OUT/tmp" PYTHONDONTWRITEBYTECODE=1
+# (not CAN_GATEWAY_*: the gateway refuses settings it does not know)
+# tests/vcan/run made the simulated log, model and replay results on the host
+[ -f "$OUT/data/scenario.json" ] && export VCAN_DATA="$OUT/data"
+export VCAN_IN_VM=1 TMPDIR="$OUT/tmp" HOME="$OUT/tmp" PYTHONDONTWRITEBYTECODE=1
 export PATH="$ROOT/.venv/bin:$PATH"
 # No entry-point scan of the whole venv for plugins: over 9p it costs minutes.
 export PYTEST_DISABLE_PLUGIN_AUTOLOAD=1
 cd "$ROOT" || exit 92
 # -m vcan overrides the addopts deselection; exit 5 (nothing collected) fails the stage.
 "$ROOT/.venv/bin/python" -m pytest -m vcan tests/vcan -p no:cacheprovider \
-    --basetemp="$OUT/tmp/pytest" --junitxml="$OUT/junit.xml" -rA "$@"
+    --basetemp="$OUT/tmp/pytest" --junitxml="$OUT/junit.xml" \
+    -o faulthandler_timeout=200 -rA "$@"
 rc=$?
 stamp "pytest exit $rc"
 exit $rc
