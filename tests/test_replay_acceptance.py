@@ -121,6 +121,6 @@ def test_live_on_the_virtual_bus_equals_replay_of_what_it_received():
         received,
         on_decision=replay.append,
         start_t=first_tick[0] - 0.02,
-        end_t=live[-1]["t"] + 0.02,
+        end_t=live[-1]["t"] + 0.021,
     )
     assert replay[: len(live)] == live

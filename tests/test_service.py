@@ -129,8 +129,8 @@ def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
         received,
         on_decision=replayed.append,
         start_t=start_clock[0] - 0.02,
-        end_t=live[-1]["t"]
-        + 0.02,  # live may tick on after its last frame (some in flight at stop)
+        # live may tick on after its last frame (some in flight at stop); +1 ms: float grid
+        end_t=live[-1]["t"] + 0.021,
     )
     assert replayed[: len(live)] == live
 
