@@ -263,6 +263,12 @@ def _windows(
     )
 
 
+def windows_for(rec: Recording, spec: FeatureSpec) -> WindowSet:
+    """All windows of one test recording, prepared with a given model's features, true labels."""
+    x = spec.normaliser.apply(filtered_inputs(rec.signals, spec.filter_tau_s, spec.sample_period_s))
+    return _windows(x, rec, spec.window, spec.lookahead, None, clean_labels=True)
+
+
 def build_split(
     recs: Recordings,
     cfg: DataConfig,

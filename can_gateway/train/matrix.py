@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 
 from can_gateway.core.signals import CLASS_NAMES
-from can_gateway.train.dataset import DataConfig, SplitData, build_split, load_recordings
+from can_gateway.train.dataset import (
+    DataConfig,
+    SplitData,
+    build_split,
+    load_recordings,
+    windows_for,
+)
 from can_gateway.train.metrics import summary
 
 WINDOWS = (9, 15, 25)
@@ -155,22 +161,36 @@ def result_from_checkpoint(
     from can_gateway.train.models import count_parameters
 
     model, cfg, spec, ckpt = load_checkpoint(ckpt_path)
-    data = build_split(load_recordings(data_cfg, cache_dir), data_cfg, cfg.window, spec.lookahead)
-    if data.spec != spec:
-        raise ValueError(f"{ckpt_path} was trained on another data split than this matrix")
+    recs = load_recordings(data_cfg, cache_dir)
+    data = build_split(recs, data_cfg, cfg.window, spec.lookahead)
+    other_data = data.spec != spec
+    if other_data:
+        # Trained on another simulator version: score it on this matrix's test recordings,
+        # prepared with the model's own features (as the gateway would run it).
+        tests = {
+            name: windows_for(rec, spec)
+            for name, rec in (
+                ("test_seeds", recs.test_seeds),
+                ("heldout_driver", recs.heldout_driver),
+            )
+        }
+        data = replace(data, spec=spec, tests=tests)
     metrics, preds = evaluate_tests(model, data)
     name = run_name(cfg.arch, cfg.window)
     runs_dir.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, Any] = {f"{k}.pred": v for k, v in preds.items()}
     for k, ws in data.tests.items():
         arrays[f"{k}.y"], arrays[f"{k}.t"] = ws.y, ws.t
-    np.savez_compressed(runs_dir / f"{name}.predictions.npz", **arrays)
+    predictions = runs_dir / f"{name}.predictions.npz"
+    np.savez_compressed(predictions, **arrays)
     tr = ckpt.get("training", {})
     history = list(tr.get("history", []))
     prev = tr.get("continued_from")
     note = "dedicated run (shipped model)"
     if prev:
-        note += f", continued from {prev.get('epochs_run')} epochs on an earlier simulator version"
+        note += f", continued from {prev.get('epochs_run')} earlier epochs"
+    if other_data:
+        note += "; trained on an earlier simulator version, tested on this matrix's test sets"
     return {
         "name": name,
         "arch": cfg.arch,
@@ -184,6 +204,7 @@ def result_from_checkpoint(
         "history": history,
         "metrics": metrics,
         "checkpoint": str(ckpt_path),
+        "predictions": str(predictions),
     }
 
 
@@ -399,7 +420,8 @@ def plot_figures(reports_dir: Path, results: list[dict[str, Any]]) -> None:
     ] or results[:1]
     fig, axes = plt.subplots(len(shown) * 2, 1, figsize=(14, 2.2 * 2 * len(shown)), squeeze=False)
     for k, r in enumerate(shown):
-        with np.load(Path(r["checkpoint"]).with_name(f"{r['name']}.predictions.npz")) as z:
+        default = Path(r["checkpoint"]).with_name(f"{r['name']}.predictions.npz")
+        with np.load(r.get("predictions", default)) as z:
             for j, test in enumerate(("test_seeds", "heldout_driver")):
                 ax = axes[2 * k + j, 0]
                 t, y, p = z[f"{test}.t"], z[f"{test}.y"], z[f"{test}.pred"]
