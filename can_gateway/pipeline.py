@@ -614,6 +614,10 @@ class TickDriver:
         self.max_gap_s = max_gap_s if max_gap_s is not None else pipeline.config.gateway.max_gap_s
         self.recorder = recorder
         self._k: int | None = None  # grid index of the next tick
+        # Its time, rounded like every tick time: all grid comparisons use this one value,
+        # so a frame stamped with a tick's time (a clamped late frame) compares the same
+        # way live and on replay (k * 0.02 at epoch times is off by ulps).
+        self._due = math.inf
         self._last_tick_t = -math.inf
         self.last_frame_t: float | None = None
         self.late_frames = 0
@@ -631,11 +635,12 @@ class TickDriver:
 
     @property
     def next_tick_t(self) -> float | None:
-        return None if self._k is None else round(self._k * self.period, 6)
+        return None if self._k is None else self._due
 
     def start(self, t: float) -> None:
         """Anchor the grid at `t` (live: the service start); replay anchors at the first frame."""
         self._k = math.floor(t / self.period + 1e-9) + 1
+        self._due = round(self._k * self.period, 6)
 
     def frame(
         self,
@@ -653,7 +658,7 @@ class TickDriver:
             if not math.isfinite(t):
                 return self._bad_timestamp()
             self.start(t)
-        elif not t < k * self.period:  # a tick is due (or t is NaN/inf)
+        elif not t < self._due:  # a tick is due (or t is NaN/inf)
             if not math.isfinite(t):
                 return self._bad_timestamp()
             results = self.advance(t)
@@ -680,7 +685,7 @@ class TickDriver:
         if accepted and self.early and self._sample_complete(t):
             self.early_ticks += 1
             assert self._k is not None
-            results = results + self.advance(self._k * self.period)
+            results = results + self.advance(self._due)
             self._early_floor = self._last_tick_t - self.period - 1e-9
         return results
 
@@ -710,26 +715,28 @@ class TickDriver:
         out: list[TickResult] = []
         if self._k is None:
             return out
-        first_due = self._k * self.period
+        first_due = self._due
         if now - first_due > self.max_gap_s:
             # Show the gap for max_gap_s as live would, then move the grid to `now`.
             end = first_due + self.max_gap_s
-            while self._k * self.period <= end:
-                t = round(self._k * self.period, 6)
+            while self._due <= end:
+                t = self._due
                 self._last_tick_t = t
                 self._early_floor = math.inf
                 self._k += 1
+                self._due = round(self._k * self.period, 6)
                 self._tick(t, out)
             self.pipeline.events.append(Event(now, "clock_jump", {"from": first_due, "to": now}))
             self.pipeline.counters.clock("clock_jump")
             self.pipeline.reset_inputs()
             self.start(now)
             return out
-        while self._k * self.period <= now + 1e-9:
-            t = round(self._k * self.period, 6)
+        while self._due <= now:
+            t = self._due
             self._last_tick_t = t
             self._early_floor = math.inf
             self._k += 1
+            self._due = round(self._k * self.period, 6)
             self._tick(t, out)
         return out
 
