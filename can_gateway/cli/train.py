@@ -267,14 +267,19 @@ def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
             "seconds": previous.get("seconds"),
             "cpu_seconds": previous.get("cpu_seconds"),
             "history": previous.get("history"),
+            "continued_from": previous.get("continued_from"),
         }
     name = args.name or f"{args.arch}_w{args.window}"
-    ckpt = save_checkpoint(
+    ckpt_path = save_checkpoint(
         args.out / f"{name}.ckpt", res.model, mcfg, split.spec, training, metrics
     )
-    out = {"checkpoint": str(ckpt), "parameters": res.parameters, "seconds": round(res.seconds, 1)}
+    out = {
+        "checkpoint": str(ckpt_path),
+        "parameters": res.parameters,
+        "seconds": round(res.seconds, 1),
+    }
     if not args.no_export:
-        out.update({k: str(v) for k, v in export_bundle(ckpt, args.out / name).items()})
+        out.update({k: str(v) for k, v in export_bundle(ckpt_path, args.out / name).items()})
     out["metrics"] = {
         k: {m: v[m] for m in ("accuracy", "f1_macro", "loading_unloading_confusions")}
         for k, v in metrics.items()
