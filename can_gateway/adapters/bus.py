@@ -73,6 +73,17 @@ def open_bus(settings: BusSettings, filters: list[dict[str, Any]] | None = None)
         raise BusConfigError(f"bus.interface {settings.interface!r}: {exc}") from None
     except TypeError as exc:
         raise BusConfigError(f"bus.options: {exc}") from None
+    except OSError as exc:
+        if is_reconnect_error(exc):
+            raise  # the interface may come (back) later: the service retries
+        if error_errno(exc) == errno.EAFNOSUPPORT:
+            raise BusConfigError(
+                f"bus.interface {settings.interface!r}: this kernel has no CAN socket support"
+                " (load the can and can_raw modules, or choose another interface)"
+            ) from None
+        raise BusConfigError(
+            f"cannot open bus {settings.interface!r} channel {settings.channel!r}: {exc}"
+        ) from None
 
 
 def error_errno(exc: BaseException) -> int | None:
