@@ -27,6 +27,7 @@ import numpy as np
 from can_gateway.adapters.codec import Codec, Decoded, Rejected, RejectReason
 from can_gateway.adapters.fast_codec import FastCodec
 from can_gateway.config import Settings
+from can_gateway.core.energy import RegenAccount
 from can_gateway.core.features import FeatureSpec, StreamingFeatures
 from can_gateway.core.signals import (
     COMMAND_MESSAGE,
@@ -235,6 +236,8 @@ class Pipeline:
         )
         self.strategy = strategy if strategy is not None else _make_strategy()
         self.monitor = monitor if monitor is not None else _make_monitor(config, codec)
+        # Estimated energy recovered per Y cycle, sent as RecoveredEnergyCycle.
+        self.regen_account = RegenAccount()
         self.counters = PipelineCounters()
         self.events: list[Event] = []
         self._perf = perf_counter
@@ -488,12 +491,19 @@ class Pipeline:
         ticks = self.counters.phase_ticks
         ticks[label] = ticks.get(label, 0) + 1
         power = float(getattr(command, "power_limit_kw", 0.0) or 0.0) if regen else 0.0
+        account = self.regen_account
+        account.update(
+            sample_t, label, regen, prepared.speed_kmh / 3.6 if valid else None, power * 1e3
+        )
+        recovered_kj = account.cycle_energy_j / 1e3
+        decision["recovered_kj"] = round(recovered_kj, 2)
         frame = self._encode_command(
             phase,
             confidence,
             regen,
             power,
             FAULT_VALUES.get(fault or "", 0 if fault is None else 255),
+            recovered_kj,
         )
         self.last_decision = decision
         return TickResult(decision, frame)
@@ -508,12 +518,19 @@ class Pipeline:
         self._accel = (self._speed_filtered - previous) / 3.6 / self.period
 
     def _encode_command(
-        self, phase: Phase, confidence: float, regen: bool, power_kw: float, fault_value: int
+        self,
+        phase: Phase,
+        confidence: float,
+        regen: bool,
+        power_kw: float,
+        fault_value: int,
+        recovered_kj: float = 0.0,
     ) -> tuple[int, bytes] | None:
         confidence_pct = min(100.0, max(0.0, round(confidence * 200.0) / 2.0))
         power = min(300.0, max(0.0, round(power_kw, 2)))
+        energy_kj = min(250, max(0, round(recovered_kj)))
         # Commands repeat a handful of value sets: remember whole frames (counter included).
-        key = (int(phase), regen, confidence_pct, power, fault_value, self._counter)
+        key = (int(phase), regen, confidence_pct, power, fault_value, energy_kj, self._counter)
         data = self._command_cache.get(key)
         if data is None:
             values = {
@@ -522,7 +539,7 @@ class Pipeline:
                 "PhaseConfidence": confidence_pct,
                 "RegenPowerLimit": power,
                 "FaultCode": fault_value,
-                "RecoveredEnergyCycle": 0,
+                "RecoveredEnergyCycle": energy_kj,
             }
             try:
                 data = self.fast.encode(COMMAND_MESSAGE, values, self._counter)

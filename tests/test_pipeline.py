@@ -58,7 +58,15 @@ def test_one_decision_per_sample_on_the_sample_clock(pipeline, signals):
     ts = np.array([d["t"] for d in decisions])
     np.testing.assert_allclose(ts, t0 + np.arange(len(sig)) * P, atol=1e-6)
     assert len(commands) == len(decisions)  # a command every 20 ms, also while starting
-    assert set(decisions[0]) == {"t", "phase", "raw_phase", "confidence", "regen", "fault"}
+    assert set(decisions[0]) == {
+        "t",
+        "phase",
+        "raw_phase",
+        "confidence",
+        "regen",
+        "fault",
+        "recovered_kj",
+    }
 
 
 def test_phases_follow_the_inputs(pipeline, signals):

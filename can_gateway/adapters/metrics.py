@@ -57,6 +57,16 @@ class Metrics:
             registry=r,
         )
         self.bus_up = Gauge("can_gateway_bus_up", "1 while the bus is open", registry=r)
+        self.recovered_energy = Gauge(
+            "can_gateway_recovered_energy_joules",
+            "Estimated energy recovered by regeneration since start",
+            registry=r,
+        )
+        self.recovered_energy_cycle = Gauge(
+            "can_gateway_recovered_energy_cycle_joules",
+            "Estimated energy recovered in the current Y cycle",
+            registry=r,
+        )
         self._seen: dict[str, int] = {}
         self._phase: str | None = None
         self._phase_since = 0.0
@@ -79,6 +89,10 @@ class Metrics:
             self.rejected.labels(reason).inc(self._delta(f"rejected.{reason}", n))
         for phase, n in c.phase_ticks.items():
             self.decisions.labels(phase).inc(self._delta(f"phase.{phase}", n))
+        account = getattr(pipeline, "regen_account", None)
+        if account is not None:
+            self.recovered_energy.set(account.total_energy_j)
+            self.recovered_energy_cycle.set(account.cycle_energy_j)
 
     def on_decision(self, t: float, phase: str) -> None:
         if phase != self._phase:

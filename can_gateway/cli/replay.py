@@ -63,7 +63,8 @@ def decision_line(d: dict[str, Any]) -> str:
     return (
         f'{{"t": {d["t"]:.6f}, "phase": "{d["phase"]}", "raw_phase": {"null" if raw is None else chr(34) + raw + chr(34)}, '
         f'"confidence": {d["confidence"]:.4f}, "regen": {"true" if d["regen"] else "false"}, '
-        f'"fault": {"null" if fault is None else json.dumps(fault)}}}\n'
+        f'"fault": {"null" if fault is None else json.dumps(fault)}, '
+        f'"recovered_kj": {d.get("recovered_kj", 0.0):.2f}}}\n'
     )
 
 
