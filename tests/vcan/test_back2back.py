@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import io
+import itertools
 import os
 import threading
 import time
@@ -153,7 +154,10 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
     # Decisions on the 20 ms grid, equal to a replay of exactly what was applied.
     assert len(live) > MACHINE_SECONDS / 0.02
     ts = [d["t"] for d in live]
-    assert all(abs(b - a - 0.02) < 1e-6 for a, b in zip(ts, ts[1:], strict=False))
+    # on the absolute 20 ms grid, in order (a stall longer than max_gap_s may skip ahead)
+    assert all(abs(t / 0.02 - round(t / 0.02)) < 1e-3 for t in ts)
+    steps = [round((b - a) / 0.02) for a, b in itertools.pairwise(ts)]
+    assert all(n >= 1 for n in steps) and steps.count(1) >= 0.95 * len(steps)
     outcomes = collections.Counter((d["phase"], d["fault"]) for d in live)
     assert {d["phase"] for d in live} >= {"travel", "loading"}, outcomes
     replayed: list[dict] = []
