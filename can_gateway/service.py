@@ -298,6 +298,13 @@ class GatewayService:
         except Exception as exc:
             self._bus_failed(exc)
 
+    def _read_backlog(self) -> None:
+        for _ in range(max(1, self.queue_size // READ_BURST)):
+            before = len(self.queue) + self.queue_drops
+            self._on_readable()
+            if len(self.queue) + self.queue_drops - before < READ_BURST:
+                return
+
     def _push(self, msg: Any) -> None:
         """Into the bounded queue; when it is full the oldest frame goes, counted."""
         if len(self.queue) >= self.queue_size:
@@ -342,6 +349,10 @@ class GatewayService:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._wake.wait(), min(delay, 1.0))
             self._wake.clear()
+            if self._fd is not None:
+                # After a stall the loop may reach this tick before the reader callback: take
+                # the kernel's backlog first, so frames that did arrive are not timed out.
+                self._read_backlog()
             self._drain()
             results = self.driver.advance(self.clock() - settle)
             if results:
