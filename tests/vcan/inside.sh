@@ -29,7 +29,13 @@ mkdir -p "$OUT/tmp"
 # (not CAN_GATEWAY_*: the gateway refuses settings it does not know)
 # tests/vcan/run made the simulated log, model and replay results on the host
 [ -f "$OUT/data/scenario.json" ] && export VCAN_DATA="$OUT/data"
-export VCAN_IN_VM=1 TMPDIR="$OUT/tmp" HOME="$OUT/tmp" PYTHONDONTWRITEBYTECODE=1
+# Temporary files on a guest tmpfs: pytest's capture writes to unlinked temporary
+# files, and over the 9p rwdir those can vanish (ENOENT on truncate).
+GUEST_TMP=/run/can-gateway-tmp
+if ! { mkdir -p "$GUEST_TMP" && mount -t tmpfs -o size=512m tmpfs "$GUEST_TMP"; }; then
+    GUEST_TMP="$OUT/tmp"
+fi
+export VCAN_IN_VM=1 TMPDIR="$GUEST_TMP" HOME="$OUT/tmp" PYTHONDONTWRITEBYTECODE=1
 export PATH="$ROOT/.venv/bin:$PATH"
 # No entry-point scan of the whole venv for plugins: over 9p it costs minutes.
 export PYTEST_DISABLE_PLUGIN_AUTOLOAD=1
