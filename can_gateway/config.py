@@ -54,6 +54,8 @@ class BusSettings(_Section):
 class ModelSettings(_Section):
     path: Path | None = None  # None: the shipped model
     threads: int = Field(default=1, ge=1, le=64)
+    # "torchscript" runs NAME.pt beside the .onnx (needs the train extra); for comparisons.
+    backend: Literal["onnx", "torchscript"] = "onnx"
 
 
 class GatewaySettings(_Section):

@@ -43,15 +43,26 @@ def build_pipeline(
             f"cannot load DBC {settings.gateway.dbc}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
         ) from None
     try:
-        from can_gateway.adapters.scorer import OnnxScorer, ScorerError
+        from can_gateway.adapters.scorer import ScorerError, open_scorer
         from can_gateway.model import ModelError, load_model_bundle
     except ImportError as exc:
         raise StartupError(f"model support is not available: {exc}") from None
     try:
         bundle = load_model_bundle(model_path)
-        scorer = OnnxScorer(bundle.onnx_path, threads=settings.model.threads)
+        backend = settings.model.backend
+        scorer_path = bundle.onnx_path
+        if backend == "torchscript":
+            scorer_path = bundle.onnx_path.with_suffix(".pt")
+            if not scorer_path.exists():
+                raise StartupError(f"model.backend 'torchscript': {scorer_path} does not exist")
+        scorer = open_scorer(scorer_path, backend, threads=settings.model.threads)
     except (ModelError, ScorerError) as exc:
         raise StartupError(str(exc)) from None
+    except ModuleNotFoundError as exc:
+        raise StartupError(
+            f"model.backend {settings.model.backend!r} needs {exc.name!r}:"
+            " pip install 'can-gateway[train]'"
+        ) from None
     if scorer.window is not None and scorer.window != bundle.spec.window:
         raise StartupError(
             f"model {bundle.onnx_path.name}: graph window {scorer.window} != sidecar window {bundle.spec.window}"

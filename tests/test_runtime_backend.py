@@ -1,0 +1,49 @@
+"""The scorer backend setting: ONNX Runtime by default, TorchScript on request."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from can_gateway.config import ConfigError, load_settings
+from can_gateway.paths import default_model
+from can_gateway.runtime import StartupError, build_pipeline
+
+pytestmark = pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+
+
+def _settings(tmp_path, backend: str):
+    config = tmp_path / "gateway.toml"
+    config.write_text(f'[model]\nbackend = "{backend}"\n')
+    return load_settings(config)
+
+
+def test_default_backend_is_onnx_runtime_without_torch(tmp_path) -> None:
+    pipeline = build_pipeline(load_settings(None))
+    assert type(pipeline.scorer).__name__ == "OnnxScorer"
+    assert "torch" not in sys.modules or "can_gateway.train" in sys.modules
+
+
+def test_unknown_backend_is_a_config_error(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="backend"):
+        _settings(tmp_path, "tensorflow")
+
+
+def test_torchscript_backend_gives_the_onnx_probabilities(tmp_path) -> None:
+    pytest.importorskip("torch")
+    onnx = build_pipeline(load_settings(None))
+    script = build_pipeline(_settings(tmp_path, "torchscript"))
+    assert type(script.scorer).__name__ == "TorchScriptScorer"
+    rng = np.random.default_rng(0)
+    windows = rng.normal(size=(64, onnx.spec.window, 5)).astype(np.float32)
+    np.testing.assert_allclose(
+        script.scorer.predict(windows), onnx.scorer.predict(windows), atol=1e-5
+    )
+
+
+def test_torchscript_backend_without_torch_is_one_line(tmp_path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ModuleNotFoundError
+    with pytest.raises(StartupError, match="needs 'torch'"):
+        build_pipeline(_settings(tmp_path, "torchscript"))
