@@ -248,16 +248,7 @@ def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
         mcfg, split.train, split.val, tcfg, progress=not args.quiet, init_state=init_state
     )
     metrics, _ = evaluate_tests(res.model, split)
-    training = {
-        "data": split.description,
-        "train_config": tcfg.to_dict(),
-        "epochs_run": len(res.history),
-        "best_epoch": res.best_epoch,
-        "stop_reason": res.stop_reason,
-        "seconds": round(res.seconds, 1),
-        "cpu_seconds": round(res.cpu_seconds, 1),
-        "history": res.history,
-    }
+    training = res.record(split.description)
     if previous is not None:
         training["continued_from"] = {
             "checkpoint": args.init_from.name,

@@ -59,6 +59,19 @@ class TrainResult:
     stop_reason: str = ""
     parameters: int = 0
 
+    def record(self, data_description: Any) -> dict[str, Any]:
+        """What the checkpoint and the sidecar keep of this run."""
+        return {
+            "data": data_description,
+            "train_config": self.train_config.to_dict(),
+            "epochs_run": len(self.history),
+            "best_epoch": self.best_epoch,
+            "stop_reason": self.stop_reason,
+            "seconds": round(self.seconds, 1),
+            "cpu_seconds": round(self.cpu_seconds, 1),
+            "history": self.history,
+        }
+
 
 def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)

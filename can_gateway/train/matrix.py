@@ -121,16 +121,7 @@ def run_job(job: Job, progress: bool = True) -> dict[str, Any]:
         mcfg, data.train, data.val, tcfg, progress=progress, position=_SLOT + 1, label=job.name
     )
     metrics, preds = evaluate_tests(res.model, data)
-    training = {
-        "data": data.description,
-        "train_config": tcfg.to_dict(),
-        "epochs_run": len(res.history),
-        "best_epoch": res.best_epoch,
-        "stop_reason": res.stop_reason,
-        "seconds": round(res.seconds, 1),
-        "cpu_seconds": round(res.cpu_seconds, 1),
-        "history": res.history,
-    }
+    training = res.record(data.description)
     runs = Path(job.runs_dir)
     ckpt = save_checkpoint(runs / f"{job.name}.ckpt", res.model, mcfg, data.spec, training, metrics)
     arrays: dict[str, Any] = {f"{k}.pred": v for k, v in preds.items()}
