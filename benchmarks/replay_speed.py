@@ -76,8 +76,13 @@ def main() -> int:
                 def on_decision(d: dict) -> None:
                     write(decision_line(d))
 
+                # As the CLI replays: batches scored in a worker thread while the next is prepared.
                 stats = replay_frames(
-                    pipeline, read_frames(log), on_decision=on_decision, batch=batch
+                    pipeline,
+                    read_frames(log),
+                    on_decision=on_decision,
+                    batch=batch,
+                    overlap=batch > 1,
                 )
             return stats.decisions
 
