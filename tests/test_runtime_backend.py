@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 
 import numpy as np
@@ -20,10 +21,18 @@ def _settings(tmp_path, backend: str):
     return load_settings(config)
 
 
-def test_default_backend_is_onnx_runtime_without_torch(tmp_path) -> None:
-    pipeline = build_pipeline(load_settings(None))
-    assert type(pipeline.scorer).__name__ == "OnnxScorer"
-    assert "torch" not in sys.modules or "can_gateway.train" in sys.modules
+def test_default_backend_is_onnx_runtime_without_torch() -> None:
+    # A fresh interpreter: other tests in this process may have imported torch already.
+    code = (
+        "import sys\n"
+        "from can_gateway.config import load_settings\n"
+        "from can_gateway.runtime import build_pipeline\n"
+        "p = build_pipeline(load_settings(None))\n"
+        "print(type(p.scorer).__name__, 'torch' in sys.modules)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["OnnxScorer", "False"]
 
 
 def test_unknown_backend_is_a_config_error(tmp_path) -> None:
