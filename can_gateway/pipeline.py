@@ -252,7 +252,6 @@ class Pipeline:
         ) | {self.command_id}
         self._counter = 0
         self._command_cache: dict[tuple[Any, ...], bytes] = {}
-        self._sample = np.zeros(len(INPUT_SIGNALS), dtype=np.float64)
         # Model input rows: row 0 for live ticks, up to `max_batch` rows for replay batches.
         self.max_batch = max_batch
         self._windows = np.zeros((max_batch, spec.window, len(INPUT_SIGNALS)), dtype=np.float32)
@@ -351,7 +350,7 @@ class Pipeline:
         probabilities = None
         if prepared.window_row is not None:
             scored = self.score_rows(1)
-            probabilities = scored[0] if scored is not None else None
+            probabilities = scored[0].tolist() if scored is not None else None
         return self.decide(prepared, probabilities)
 
     # A tick in two stages, so replay can score many windows in one model call: `prepare`
@@ -376,9 +375,7 @@ class Pipeline:
         else:
             valid = False
         if valid:
-            sample = self._sample
-            sample[:] = row_values
-            window = self.features.push(sample)
+            window = self.features.push(row_values)
             speed = row_values[self._speed_index]
             self._update_accel(speed)
             window_row = None
@@ -440,9 +437,14 @@ class Pipeline:
         self.counters.predictions += n
         if out.shape != (n, 3):
             return None
-        return out.astype(np.float64)  # once per batch: the supervisor reads float64 rows
+        if out.dtype != np.float32 and out.dtype != np.float64:
+            out = out.astype(np.float64)
+        # Rows are read through tolist(): Python floats, exact for float32 as for float64.
+        return out
 
-    def decide(self, prepared: PreparedTick, probabilities: np.ndarray | None) -> TickResult:
+    def decide(
+        self, prepared: PreparedTick, probabilities: np.ndarray | list[float] | None
+    ) -> TickResult:
         """Stage 2: supervisor, strategy and the command for one prepared tick."""
         fault = prepared.fault
         valid = prepared.valid
@@ -784,10 +786,11 @@ class TickDriver:
         self, pending: list[PreparedTick], scored: np.ndarray | None, out: list[TickResult]
     ) -> None:
         decide = self.pipeline.decide
+        rows = scored.tolist() if scored is not None else None  # Python floats, once per batch
         for prepared in pending:
             row = prepared.window_row
             out.append(
-                decide(prepared, scored[row] if scored is not None and row is not None else None)
+                decide(prepared, rows[row] if rows is not None and row is not None else None)
             )
 
     def _flush_overlapped(self, out: list[TickResult], final: bool) -> None:

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
+from typing import ClassVar, NamedTuple
 
 import cantools
 from cantools.database.can import Database, Message
@@ -31,14 +32,23 @@ class RejectReason(StrEnum):
     SOURCE_ADDRESS = "source_address"
 
 
-@dataclass(frozen=True, slots=True)
-class Decoded:
-    """A frame that passed length, CRC and range checks."""
-
+class _DecodedFields(NamedTuple):
     message: str
     values: dict[str, float]
     counter: int
     source_address: int
+
+
+class Decoded(_DecodedFields):
+    """A frame that passed length, CRC and range checks.
+
+    A NamedTuple (immutable, built without a setattr per field): one per received frame.
+    """
+
+    __slots__ = ()
+    # Not a field: lets the monitor ask any result for its reason without a failed
+    # lookup (an AttributeError per accepted frame).
+    reason: ClassVar[None] = None
 
 
 @dataclass(frozen=True, slots=True)

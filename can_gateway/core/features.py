@@ -12,6 +12,7 @@ compute the same numbers; a test holds them to it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -179,11 +180,11 @@ class StreamingFeatures:
         self.spec = spec
         n = len(spec.signals)
         self._alpha = spec.alpha
-        self._mean = np.asarray(spec.normaliser.mean, dtype=np.float64)
-        self._inv_std = 1.0 / np.asarray(spec.normaliser.std, dtype=np.float64)
-        self._state = np.zeros(n)
-        self._row = np.zeros(n)
-        self._tmp = np.zeros(n)
+        self._mean: list[float] = np.asarray(spec.normaliser.mean, dtype=np.float64).tolist()
+        self._inv_std: list[float] = (
+            1.0 / np.asarray(spec.normaliser.std, dtype=np.float64)
+        ).tolist()
+        self._state: list[float] = [0.0] * n  # the low-pass filter's state
         self._buf = np.zeros((2 * spec.window, n), dtype=np.float32)
         self._pos = 0
         self.count = 0  # samples since the last reset
@@ -193,25 +194,28 @@ class StreamingFeatures:
         self.count = 0
         self._pos = 0
 
-    def push(self, sample: npt.NDArray[np.float64]) -> npt.NDArray[np.float32] | None:
+    def push(
+        self, sample: Sequence[float] | npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float32] | None:
         """Add one physical sample (INPUT_SIGNALS order); returns the (window, F) view once full."""
-        row = self._row
-        row[:] = sample
-        row[DIRECTION_INDEX] = direction_feature(float(sample[DIRECTION_INDEX]))
-        state, normed = self._state, self._tmp
+        # Five values: Python floats beat numpy's per-call overhead, with the same IEEE
+        # double operations in the same order as the batch path (filtered_inputs).
+        row = sample.tolist() if isinstance(sample, np.ndarray) else [float(v) for v in sample]
+        row[DIRECTION_INDEX] = direction_feature(row[DIRECTION_INDEX])
         if self.count == 0:
-            state[:] = row
-        else:  # state += alpha * (row - state), into preallocated arrays
-            np.subtract(row, state, out=normed)
-            np.multiply(self._alpha, normed, out=normed)
-            np.add(state, normed, out=state)
+            state = row
+        else:  # state += alpha * (row - state)
+            alpha = self._alpha
+            state = [s + alpha * (r - s) for s, r in zip(self._state, row, strict=True)]
+        self._state = state
+        normed = [(s - m) * k for s, m, k in zip(state, self._mean, self._inv_std, strict=True)]
         w = self.spec.window
-        np.subtract(state, self._mean, out=normed)
-        np.multiply(normed, self._inv_std, out=normed)
-        self._buf[self._pos] = normed
-        self._buf[self._pos + w] = normed
-        self._pos = (self._pos + 1) % w
+        pos = self._pos
+        buf = self._buf
+        buf[pos] = normed
+        buf[pos + w] = normed
+        self._pos = pos = (pos + 1) % w
         self.count += 1
         if self.count < w:
             return None
-        return self._buf[self._pos : self._pos + w]
+        return buf[pos : pos + w]

@@ -38,7 +38,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from numbers import Integral
-from typing import Any, Final, Protocol
+from typing import Any, Final, NamedTuple, Protocol
 
 from can_gateway.core.e2e import COUNTER_MODULO, counter_delta
 from can_gateway.core.signals import SAMPLE_PERIOD_S
@@ -216,8 +216,7 @@ class FrameVerdict:
     detail: str = ""
 
 
-@dataclass(frozen=True, slots=True)
-class InputSample:
+class InputSample(NamedTuple):  # immutable and cheap to build, once per tick
     values: dict[str, float] | None  # None unless valid
     valid: bool
     fault: str | None
@@ -254,6 +253,23 @@ class _Receiver:
     good_checks: int = 0
     bad_checks: int = 0
     good_verdict: FrameVerdict | None = None  # last verdict of an accepted frame, reused
+    # spec.signals flattened once: (name, minimum, maximum, bounded, integer, not_available,
+    # max_rate), so the per-frame plausibility loop reads tuples, not dataclass attributes
+    checks: tuple[tuple[str, float, float, bool, bool, frozenset[float], float | None], ...] = ()
+
+    def __post_init__(self) -> None:
+        self.checks = tuple(
+            (
+                name,
+                lim.minimum,
+                lim.maximum,
+                math.isfinite(lim.minimum) and math.isfinite(lim.maximum),
+                lim.integer,
+                lim.not_available,
+                lim.max_rate,
+            )
+            for name, lim in self.spec.signals.items()
+        )
 
 
 class InputMonitor:
@@ -332,6 +348,13 @@ class InputMonitor:
     def _record_check(self, name: str, rx: _Receiver, check: CheckStatus) -> None:
         good = check is CheckStatus.OK or check is CheckStatus.OK_SOME_LOST
         rx.last_check = check
+        window = rx.window
+        if good and rx.state is E2EState.VALID and len(window) == window.maxlen and window[0]:
+            # The steady state: a good check replaces a good one, the counts and so the
+            # state (VALID, reached with these counts) stay as they are.
+            rx.good_checks += 1
+            window.append(True)
+            return
         if good:
             rx.good_checks += 1
         else:
@@ -341,7 +364,6 @@ class InputMonitor:
             if check is CheckStatus.ERROR:
                 return
             self._set_state(name, rx, _WindowEvent.DATA)
-        window = rx.window
         if len(window) == window.maxlen and window[0]:
             rx.window_ok -= 1  # the oldest result drops out
         window.append(good)
@@ -445,10 +467,14 @@ class InputMonitor:
         rx = self._receivers.get(message) if isinstance(message, str) else None
         if rx is None:
             return self._verdict(FrameVerdict("unmonitored_message", False, str(message)))
-        self._expire_one(message, rx, t)
+        last_valid_t = rx.last_valid_t
+        if last_valid_t is not None and t - last_valid_t > rx.timeout_s:
+            self._expire_one(message, rx, t)
         if type(counter) is not int:
             counter = int(counter) if isinstance(counter, Integral) else -1
-        if not 0 <= counter < COUNTER_MODULO or not isinstance(values, dict | Mapping):
+        if not 0 <= counter < COUNTER_MODULO or (
+            type(values) is not dict and not isinstance(values, Mapping)
+        ):
             self._record_check(message, rx, CheckStatus.ERROR)
             self._make_unusable(rx)
             return self._verdict(
@@ -495,24 +521,31 @@ class InputMonitor:
         # Rate limits compare with the previous accepted value; frames closer than one
         # cycle (bus jitter) still stand for one cycle of machine time.
         previous = rx.values
-        dt = max(t - rx.last_valid_t, rx.spec.cycle_s) if rx.last_valid_t is not None else 0.0
+        last_t = rx.last_valid_t
+        dt = max(t - last_t, rx.spec.cycle_s) if last_t is not None else 0.0
         accepted: dict[str, float] = {}
-        for name, limits in rx.spec.signals.items():
-            raw = values.get(name)
-            if type(raw) is not float and not isinstance(raw, int | float):
+        get = values.get
+        for name, minimum, maximum, bounded, integer, not_available, max_rate in rx.checks:
+            raw = get(name)
+            if type(raw) is float:
+                value = raw
+            elif isinstance(raw, int | float):
+                value = float(raw)
+            else:
                 return None, "missing_signal", name
-            value = float(raw)
-            if not math.isfinite(value):
-                return None, "not_finite", name
-            if not limits.minimum <= value <= limits.maximum:
-                return None, "out_of_range", f"{name}={value}"
-            if limits.integer and value != int(value):
+            # NaN and infinities fail a finite range; only unbounded limits need the extra test
+            if not (bounded and minimum <= value <= maximum):
+                if not math.isfinite(value):
+                    return None, "not_finite", name
+                if not minimum <= value <= maximum:
+                    return None, "out_of_range", f"{name}={value}"
+            if integer and value != int(value):
                 return None, "out_of_range", f"{name}={value} not an integer"
-            if limits.not_available and value in limits.not_available:
+            if not_available and value in not_available:
                 return None, "not_available", name
-            if limits.max_rate is not None and dt:
+            if max_rate is not None and dt:
                 before = previous.get(name)
-                if before is not None and abs(value - before) > limits.max_rate * dt:
+                if before is not None and abs(value - before) > max_rate * dt:
                     return None, "implausible_rate", f"{name} {before}->{value}"
             accepted[name] = value
         return accepted, "", ""

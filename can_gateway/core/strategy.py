@@ -39,7 +39,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Final
+from typing import Final, NamedTuple
 
 from can_gateway.core import energy
 from can_gateway.core.signals import Direction, Phase
@@ -118,8 +118,7 @@ class StrategyConfig:
             raise ValueError("StrategyConfig: loaded_boom_dp_bar must be finite")
 
 
-@dataclass(frozen=True, slots=True)
-class RegenCommand:
+class RegenCommand(NamedTuple):  # immutable and cheap to build, once per tick
     enable: bool
     power_limit_kw: float  # 0 when not enabled
     reason: str  # a RegenReason value
@@ -241,8 +240,9 @@ class RegenStrategy:
             return RegenReason.TIME_FAULT
         current = phase.phase
         self._track_work_phase(t, current)
-        numbers = (speed_kmh, accel_mps2, boom_dp_bar, phase.confidence)
-        if not inputs_valid or not all(_finite(x) for x in numbers):
+        if not inputs_valid or not _all_finite(
+            speed_kmh, accel_mps2, boom_dp_bar, phase.confidence
+        ):
             return RegenReason.INPUTS_INVALID
         if current == Phase.UNKNOWN:
             return RegenReason.PHASE_UNKNOWN
@@ -291,6 +291,14 @@ class RegenStrategy:
         if not math.isfinite(power):
             return 0.0
         return min(max(power, 0.0), self.config.max_regen_power_kw)
+
+
+def _all_finite(a: float, b: float, c: float, d: float) -> bool:
+    isfinite = math.isfinite
+    try:
+        return isfinite(a) and isfinite(b) and isfinite(c) and isfinite(d)
+    except TypeError:
+        return False
 
 
 def _finite(value: float) -> bool:

@@ -50,7 +50,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
-from typing import Final
+from typing import Final, NamedTuple
 
 import numpy as np
 
@@ -225,9 +225,12 @@ class SupervisorConfig:
         return self.debounce_samples - 1
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisedPhase:
-    """One decision. `fault` is None when all is well; UNKNOWN always comes with a fault."""
+class SupervisedPhase(NamedTuple):
+    """One decision. `fault` is None when all is well; UNKNOWN always comes with a fault.
+
+    A NamedTuple rather than a frozen dataclass: as immutable, and built 50 times a
+    second without a setattr per field.
+    """
 
     t: float
     phase: Phase
@@ -264,7 +267,7 @@ class PhaseSupervisor:
     def step(
         self,
         t: float,
-        probabilities: np.ndarray | None,
+        probabilities: np.ndarray | list[float] | None,
         inputs_valid: bool,
         input_fault: FaultCode = FaultCode.INPUT_INVALID,
     ) -> SupervisedPhase:
@@ -309,7 +312,7 @@ class PhaseSupervisor:
             reported_fault = FaultCode.LOW_CONFIDENCE
         else:
             reported_fault = self._fault
-        assert cfg.allows(previous_phase, self.phase)
+        assert previous_phase is self.phase or cfg.allows(previous_phase, self.phase)
         return SupervisedPhase(
             t=t,
             phase=self.phase,
@@ -325,14 +328,19 @@ class PhaseSupervisor:
         """(the three probabilities as Python floats or None, whether the output is usable)."""
         if probabilities is None:
             return None, False
-        try:
-            probs = np.asarray(probabilities, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            return None, False
-        if probs.shape != (len(KNOWN_PHASES),):
-            return None, False
-        # Three Python floats: far cheaper to check than numpy reductions, once per sample.
-        values = probs.tolist()
+        if type(probabilities) is list and len(probabilities) == len(KNOWN_PHASES):
+            values = probabilities  # the pipeline's rows (ndarray.tolist() once per batch)
+            if not all(type(v) is float for v in values):
+                return None, False
+        else:
+            try:
+                probs = np.asarray(probabilities, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                return None, False
+            if probs.shape != (len(KNOWN_PHASES),):
+                return None, False
+            # Three Python floats: far cheaper to check than numpy reductions, once per sample.
+            values = probs.tolist()
         tol = self.config.probability_sum_tolerance
         for v in values:
             if not (math.isfinite(v) and -tol <= v <= 1.0 + tol):
