@@ -419,7 +419,7 @@ class InputMonitor:
         self, t: float, message: str | None, result: DecodedFrame | RejectedFrame
     ) -> FrameVerdict:
         """Book one received frame: `result` is the codec's Decoded or Rejected."""
-        self._count("frames")
+        self._counters["frames"] += 1
         if not isinstance(t, (int, float)) or not math.isfinite(t):
             return self._verdict(FrameVerdict("bad_timestamp", False, message, detail=repr(t)))
         last = self._last_frame_t
@@ -557,25 +557,29 @@ class InputMonitor:
         if not isinstance(t, (int, float)) or not math.isfinite(t):
             return self._invalid(Fault.INPUT_INVALID, tuple(self._receivers))
         self._expire(t)
-        stale = tuple(name for name, rx in self._receivers.items() if self._is_stale(rx, t))
+        stale_names: list[str] = []
         fault: Fault | None = None
-        for rx in self._receivers.values():
-            candidate = self._message_fault(rx, t) if rx.spec.required else None
+        for name, rx in self._receivers.items():
+            stale = self._is_stale(rx, t)
+            if stale:
+                stale_names.append(name)
+            candidate = self._message_fault(rx, t, stale) if rx.spec.required else None
             rx.bad_since_sample = False
             if candidate is not None and (fault is None or _PRIORITY[candidate] > _PRIORITY[fault]):
                 fault = candidate
+        stale_all = tuple(stale_names)
         if fault is not None:
-            return self._invalid(fault, stale)
+            return self._invalid(fault, stale_all)
         self._clean_samples += 1
         if self._clean_samples < self.config.recovery_samples:
             # Still recovering: report what made the inputs invalid last.
             self._count(f"sample.recovering.{self._last_fault.value}")
-            return InputSample(None, False, self._last_fault.value, stale)
+            return InputSample(None, False, self._last_fault.value, stale_all)
         values: dict[str, float] = {}
         for rx in self._receivers.values():
             values.update(rx.values)
         self._count("sample.valid")
-        return InputSample(values, True, None, stale)
+        return InputSample(values, True, None, stale_all)
 
     def _invalid(self, fault: Fault, stale: tuple[str, ...]) -> InputSample:
         self._clean_samples = 0
@@ -583,12 +587,12 @@ class InputMonitor:
         self._count(f"sample.invalid.{fault.value}")
         return InputSample(None, False, fault.value, stale)
 
-    def _message_fault(self, rx: _Receiver, t: float) -> Fault | None:
+    def _message_fault(self, rx: _Receiver, t: float, stale: bool) -> Fault | None:
         if rx.state is E2EState.NO_DATA:
             return Fault.STARTING
         if rx.last_valid_t is not None and t - rx.last_valid_t < -self.config.backwards_tolerance_s:
             return Fault.INPUT_INVALID  # asked about a time before its latest frame: clock trouble
-        if self._is_stale(rx, t):
+        if stale:
             return Fault.INPUT_TIMEOUT if rx.good_checks else Fault.STARTING
         if rx.state is E2EState.INIT and rx.last_good:
             return Fault.STARTING
