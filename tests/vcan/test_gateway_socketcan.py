@@ -64,6 +64,9 @@ class Gateway:
                 "vcan0",
                 "--model",
                 str(model),
+                # the same settings as the replay it is compared with (input timeout 0.5 s)
+                "--config",
+                str(settings),
             ],
             stdout=subprocess.DEVNULL,
             stderr=self.stderr,
@@ -187,12 +190,6 @@ def runs(phases: list[str], shortest: int) -> list[str]:
 
 
 # --------------------------------------------------------------------------- 1
-@pytest.mark.xfail(
-    reason="load-dependent in the emulated VM: on a busy host the live gateway decides "
-    "'unknown' (input timeout) for many ticks although every frame arrives (clock_backwards "
-    "resets after a read backlog over 1 s); on a quieter host ~90 % of ticks agree",
-    strict=False,
-)
 def test_live_phases_on_vcan0_equal_replay_of_the_same_log(
     gateway: Gateway, scenario: Scenario, codec: Codec, candump, tmp_path: Path
 ) -> None:
