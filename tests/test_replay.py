@@ -155,3 +155,38 @@ def test_realtime_replay_keeps_the_logs_pace(bus_log, model_path):
     )
     assert sum(slept) == pytest.approx(frames[-1].t - frames[0].t, abs=1e-6)
     assert stats.decisions == pytest.approx(100, abs=2)
+
+
+def test_overlapped_replay_gives_the_same_decisions_and_restores_the_gil_switch_interval(
+    bus_log, model_path
+):
+    """The overlap (scorer thread, shorter GIL switch interval) changes speed, nothing else."""
+    import sys
+
+    from can_gateway.cli.replay import OVERLAP_SWITCH_INTERVAL_S, replay_frames
+    from can_gateway.config import Settings
+    from can_gateway.runtime import build_pipeline
+
+    path, _, _ = bus_log
+    before = sys.getswitchinterval()
+    assert before > OVERLAP_SWITCH_INTERVAL_S  # else the test shows nothing
+    seen: list[float] = []
+    decisions: dict[bool, list[dict]] = {}
+    for overlap in (False, True):
+        out: list[dict] = []
+
+        def on_decision(d: dict, out: list[dict] = out) -> None:
+            seen.append(sys.getswitchinterval())
+            out.append(d)
+
+        replay_frames(
+            build_pipeline(Settings(), model_path),
+            read_frames(path),
+            on_decision=on_decision,
+            batch=64,
+            overlap=overlap,
+        )
+        decisions[overlap] = out
+    assert decisions[True] == decisions[False] and len(decisions[True]) > 1000
+    assert OVERLAP_SWITCH_INTERVAL_S in seen  # it was in force while overlapped
+    assert sys.getswitchinterval() == before

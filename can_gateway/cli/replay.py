@@ -16,6 +16,10 @@ HELP = "run the live pipeline over a bus log (candump -L .log, .asc, .blf, .trc,
 # Windows scored per model call when replaying as fast as possible; the decisions are
 # those of one call per tick (the pipeline's two-stage tick), only cheaper.
 REPLAY_BATCH = 256
+# GIL switch interval while a scorer thread runs beside the replay: the scorer wants the
+# GIL back for a moment after each batch, and at Python's default (5 ms) it waits up to
+# that long while this thread prepares ticks. 0.5 ms: 5 % faster replay, same decisions.
+OVERLAP_SWITCH_INTERVAL_S = 0.0005
 PROGRESS_MIN_BYTES = 4 << 20  # show progress only for logs of some size
 
 
@@ -93,6 +97,28 @@ def replay_frames(
     driver = TickDriver(pipeline, batch=batch, overlap=overlap)
     if start_t is not None:
         driver.start(start_t)
+    switch_interval = sys.getswitchinterval()
+    if overlap:
+        sys.setswitchinterval(min(switch_interval, OVERLAP_SWITCH_INTERVAL_S))
+    try:
+        return _replay(
+            driver, pipeline, frames, on_decision, on_command, realtime, end_t, sleep, clock
+        )
+    finally:
+        sys.setswitchinterval(switch_interval)
+
+
+def _replay(
+    driver: Any,
+    pipeline: Any,
+    frames: Iterable[Any],
+    on_decision: Callable[[dict[str, Any]], None] | None,
+    on_command: Callable[[float, int, bytes], None] | None,
+    realtime: bool,
+    end_t: float | None,
+    sleep: Callable[[float], None],
+    clock: Callable[[], float],
+) -> ReplayStats:
     stats = ReplayStats()
     wall0 = clock()
     log0: float | None = None
@@ -259,12 +285,15 @@ def run(args: argparse.Namespace) -> int:
         if truth is not None:
             phases_seen.append((d["t"], d["phase"]))
 
-    progress, update, close_progress = _progress(args.log.stat().st_size, args.quiet)
+    size = args.log.stat().st_size
+    progress, update, close_progress = _progress(size, args.quiet)
+    shows_progress = not args.quiet and size >= PROGRESS_MIN_BYTES
     try:
-        frames = read_frames(args.log, progress)
+        # Without a bar, no per-line byte count and no wrapping generator (a long log's hot loop).
+        frames = read_frames(args.log, progress if shows_progress else None)
         stats = replay_frames(
             pipeline,
-            _with_updates(frames, update),
+            _with_updates(frames, update) if shows_progress else frames,
             on_decision=on_decision,
             on_command=tx.write if tx is not None else None,
             realtime=args.realtime,
