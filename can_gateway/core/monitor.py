@@ -255,7 +255,9 @@ class _Receiver:
     good_verdict: FrameVerdict | None = None  # last verdict of an accepted frame, reused
     # spec.signals flattened once: (name, minimum, maximum, bounded, integer, not_available,
     # max_rate), so the per-frame plausibility loop reads tuples, not dataclass attributes
-    checks: tuple[tuple[str, float, float, bool, bool, frozenset[float], float | None], ...] = ()
+    checks: tuple[tuple[str, float, float, bool, bool, frozenset[float], float | None], ...] = (
+        field(init=False, default=())
+    )
 
     def __post_init__(self) -> None:
         self.checks = tuple(
