@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from typing import IO, Any
 
 HELP = "simulated machine + gateway on a virtual bus, live view; no hardware needed"
+DEMO_INPUT_TIMEOUT_S = 0.25
 
 SHORT = {"travel": "T", "loading": "L", "unloading": "U", "unknown": "?"}
 COLOURS = {
@@ -142,7 +143,16 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise CliError("--duration must be > 0 seconds")
     channel = f"can-gateway-demo-{os.getpid()}"
-    settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
+    settings = Settings.model_validate(
+        {
+            "bus": {"interface": "virtual", "channel": channel},
+            # The simulated machine is a thread of this process: when the host stalls
+            # (a shared box stalls a thread for 20-90 ms now and then, measured) the machine
+            # falls silent with it, which a real ECU would not. The demo tolerates that much;
+            # `run` keeps the 60 ms that a real bus needs.
+            "gateway": {"input_timeout_s": DEMO_INPUT_TIMEOUT_S},
+        }
+    )
     try:
         pipeline = build_pipeline(settings, args.model)
     except StartupError as exc:
