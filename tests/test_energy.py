@@ -235,7 +235,7 @@ def test_account_integrates_a_regenerating_stop_and_closes_cycles() -> None:
     closed.append(account.update(float(t[-1]) + 0.02, "loading", False, 0.0))
     assert closed[0] == pytest.approx(stop.recoverable_shaft_j, rel=0.03)
     assert account.cycle_energy_j == 0.0
-    assert account.completed_cycles_j == closed
+    assert list(account.completed_cycles_j) == closed and account.completed_cycles == 1
     # Staying in loading does not close another cycle.
     assert account.update(float(t[-1]) + 0.04, "loading", False, 0.0) is None
 
@@ -320,3 +320,21 @@ def test_account_without_speed_integrates_the_sent_limit() -> None:
         account.update(t, "travel", regen=t > 1.0, power_limit_w=10_000.0)
     assert account.cycle_energy_j == pytest.approx(10_000.0, rel=0.03)
     assert account.total_energy_j == account.cycle_energy_j
+
+
+def test_account_keeps_only_the_latest_cycles_but_counts_all() -> None:
+    """A service runs for months: the per-cycle list must not grow without bound."""
+    from can_gateway.core.energy import COMPLETED_CYCLES_KEPT
+
+    account = RegenAccount()
+    cycles = COMPLETED_CYCLES_KEPT + 5
+    t = 0.0
+    for k in range(cycles + 1):  # the first loading opens cycle 1, each later one closes one
+        for phase in ("loading", "travel"):
+            t += 0.02
+            account.update(t, phase, regen=False, speed_mps=0.0)
+        account.cycle_energy_j = float(k)  # mark the cycle closed at the next loading
+    assert account.completed_cycles == cycles
+    assert len(account.completed_cycles_j) == COMPLETED_CYCLES_KEPT
+    assert account.completed_cycles_j[-1] == float(cycles - 1)
+    assert account.completed_cycles_j[0] == float(cycles - COMPLETED_CYCLES_KEPT)

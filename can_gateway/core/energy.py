@@ -29,7 +29,9 @@ input; regeneration lowers the input and leaves the output as it is.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -425,6 +427,9 @@ def energy_flows(
 # ---------------------------------------------------------------- live accounting
 
 
+COMPLETED_CYCLES_KEPT: Final = 1000
+
+
 @dataclass
 class RegenAccount:
     """Estimate of recovered energy per Y cycle from the gateway's decisions stream.
@@ -445,7 +450,11 @@ class RegenAccount:
     max_gap_s: float = 0.5  # longer gaps between samples are not integrated over
     cycle_energy_j: float = field(default=0.0, init=False)
     total_energy_j: float = field(default=0.0, init=False)
-    completed_cycles_j: list[float] = field(default_factory=list, init=False)
+    # The latest cycles only: the service runs for months (about 2,300 cycles a day).
+    completed_cycles_j: deque[float] = field(
+        default_factory=lambda: deque(maxlen=COMPLETED_CYCLES_KEPT), init=False
+    )
+    completed_cycles: int = field(default=0, init=False)  # all of them, kept or not
     _last_t: float | None = field(default=None, init=False, repr=False)
     _last_speed: float | None = field(default=None, init=False, repr=False)
     _last_phase: str | None = field(default=None, init=False, repr=False)
@@ -463,6 +472,7 @@ class RegenAccount:
         if phase == "loading" and self._last_phase not in (None, "loading"):
             finished = self.cycle_energy_j
             self.completed_cycles_j.append(finished)
+            self.completed_cycles += 1
             self.cycle_energy_j = 0.0
         self._last_phase = phase
         if not math.isfinite(t_s):
