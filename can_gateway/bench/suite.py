@@ -59,6 +59,19 @@ TINY = Plan(  # the tests' plumbing check: every key, no meaningful figure
 )
 
 
+def _repeat(
+    reps: int, label: str, progress: Callable[[str], None], run: Callable[[], float]
+) -> tuple[list[float], list[float]]:
+    """`reps` runs of `run` (which returns its wall seconds): (walls, CPU seconds)."""
+    walls, cpus = [], []
+    for rep in range(reps):
+        progress(f"{label}, run {rep + 1}/{reps}")
+        c0 = time.process_time()
+        walls.append(run())
+        cpus.append(time.process_time() - c0)
+    return walls, cpus
+
+
 def _median(values: list[float]) -> float:
     finite = [v for v in values if v == v]
     return statistics.median(finite) if finite else float("nan")
@@ -179,20 +192,10 @@ def run_suite(
         naive_log, naive_machine_s, _ = simulated_log(
             Path(tmp) / "naive.log", plan.naive_replay_machine_s
         )
-        walls, cpus = [], []
-        for rep in range(reps):
-            progress(f"replay, run {rep + 1}/{reps}")
-            c0 = time.process_time()
-            wall, _ = replay_once(log, model)
-            walls.append(wall)
-            cpus.append(time.process_time() - c0)
-        naive_walls, naive_cpus = [], []
-        for rep in range(reps):
-            progress(f"naive replay, run {rep + 1}/{reps}")
-            c0 = time.process_time()
-            wall, _ = naive_replay_once(naive_log, model)
-            naive_walls.append(wall)
-            naive_cpus.append(time.process_time() - c0)
+        walls, cpus = _repeat(reps, "replay", progress, lambda: replay_once(log, model)[0])
+        naive_walls, naive_cpus = _repeat(
+            reps, "naive replay", progress, lambda: naive_replay_once(naive_log, model)[0]
+        )
     out["replay_speedup_vs_realtime"] = machine_s / _median(walls)
     out["naive_replay_speedup_vs_realtime"] = naive_machine_s / _median(naive_walls)
     out["replay_cpu_speedup_vs_realtime"] = machine_s / _median(cpus)
