@@ -102,6 +102,44 @@ def test_late_frames_do_not_pull_ticks_ahead(short_log):
     assert driver.late_frames == len(backlog)
 
 
+def test_live_run_counts_commands_a_host_stall_delays_past_the_window(tmp_path, monkeypatch):
+    """A gateway held up at the window's end sends those commands late, it does not lose them.
+
+    Counted by bus stamps within the window, a 150 ms stall just before the end read as
+    0.6-0.87 commands per sample (and once failed CI); counted by tick time, it is 1.
+    """
+    import time
+    import types
+
+    from can_gateway import service as service_module
+    from can_gateway.bench import live
+
+    model = make_tiny_model(tmp_path)
+    handle = service_module.GatewayService._handle
+    warmup, duration = 0.3, 0.4
+    stall = {"at": math.inf, "done": False}
+
+    def stalling_handle(self, results):
+        if not stall["done"] and time.time() >= stall["at"]:
+            stall["done"] = True
+            time.sleep(0.15)
+        return handle(self, results)
+
+    def sleep(seconds):
+        if seconds == duration:  # the measured window starts now: stall 60 ms before its end
+            stall["at"] = time.time() + duration - 0.06
+        time.sleep(seconds)
+
+    clock = types.SimpleNamespace(**{n: getattr(time, n) for n in dir(time) if n[0] != "_"})
+    clock.sleep = sleep
+    monkeypatch.setattr(service_module.GatewayService, "_handle", stalling_handle)
+    monkeypatch.setattr(live, "time", clock)
+    run = live.run_live("gateway", 0.0, duration, model=model, warmup_s=warmup)
+    assert stall["done"]
+    assert run.samples >= 15
+    assert run.samples - 1 <= run.commands <= run.samples + 1
+
+
 def test_bench_plumbing_produces_every_key(tmp_path):
     from can_gateway.bench.suite import TINY, format_report, run_suite, verdicts
     from can_gateway.cli import main

@@ -109,6 +109,9 @@ class LiveRun:
     background_fps: float  # achieved
     duration_s: float
     latencies_us: list[float] = field(default_factory=list)
+    # gateway: commands of the ticks due in the window, counted by tick time once it caught
+    # up (a stall at the window's end delays them, it does not lose them); others: commands
+    # stamped on the bus within the window
     commands: int = 0
     samples: int = 0
     machine_frames_sent: int = 0
@@ -202,6 +205,7 @@ def run_live(
     before = {t.ident for t in threading.enumerate()}
     service: Any = None
     naive: Any = None
+    ticks_run: list[tuple[float, bool]] = []  # gateway: (tick time, command sent)
     loop_box: list[asyncio.AbstractEventLoop] = []
     gateway_thread: threading.Thread | None = None
     if kind == "gateway":
@@ -216,6 +220,7 @@ def run_live(
             build_pipeline(settings, model),
             log=configure_logging("error", "json", io.StringIO()),
             handle_signals=False,
+            on_tick=lambda r: ticks_run.append((r.decision["t"], r.command is not None)),
         )
 
         def serve() -> None:
@@ -264,6 +269,12 @@ def run_live(
     player.stop()
     time.sleep(0.1)  # the last commands land
     if service is not None:
+        # A gateway held up by the host at the window's end owes those ticks still; one more
+        # than a second behind has not kept up, and its missing commands count against it.
+        catch_up = time.monotonic() + 1.0
+        while (not ticks_run or ticks_run[-1][0] < measured_to) and time.monotonic() < catch_up:
+            time.sleep(0.01)
+    if service is not None:
         loop_box[0].call_soon_threadsafe(service.stop)
         assert gateway_thread is not None
         gateway_thread.join(5.0)
@@ -293,7 +304,11 @@ def run_live(
         background_fps=background.achieved_fps,
         duration_s=duration_s,
         latencies_us=latencies,
-        commands=len(in_window),
+        commands=(
+            sum(1 for t, sent in list(ticks_run) if sent and measured_from <= t <= measured_to)
+            if service is not None
+            else len(in_window)
+        ),
         samples=samples,
         machine_frames_sent=player.frames_sent,
         machine_frames_lost=max(0, lost),
