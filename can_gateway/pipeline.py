@@ -716,7 +716,7 @@ class TickDriver:
         or ticks would run ahead of the frames.
         """
         name = self.pipeline.last_accepted
-        if name not in self._sample_messages or not t > self._last_tick_t:
+        if name is None or name not in self._sample_messages or not t > self._last_tick_t:
             return False
         if self._seen_k != self._k:
             self._seen.clear()

@@ -36,7 +36,10 @@ class NaiveGateway:
 
         from can_gateway.paths import default_dbc
 
-        self.db = cantools.database.load_file(str(dbc_path or default_dbc()))
+        db = cantools.database.load_file(str(dbc_path or default_dbc()))
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{dbc_path or default_dbc()} is not a CAN database")
+        self.db = db
         sidecar = json.loads(Path(str(model_path) + ".json").read_text())
         features = sidecar["features"]
         opts = ort.SessionOptions()
@@ -53,7 +56,7 @@ class NaiveGateway:
         self.std = np.array(features["normaliser"]["std"])
         self.command = self.db.get_message_by_name(COMMAND_MESSAGE)
         self.command_pgn = e2e.pgn_of(self.command.frame_id)
-        self.latest: dict[str, float] = {}
+        self.latest: dict[str, Any] = {}  # numbers: decoded with decode_choices=False
         self.updated: set[str] = set()
         self.state: np.ndarray | None = None
         self.rows: list[np.ndarray] = []
@@ -71,6 +74,7 @@ class NaiveGateway:
         if message.name not in MACHINE_MESSAGES:
             return None
         values = message.decode(msg.data, decode_choices=False)
+        assert isinstance(values, dict)  # one plain message, no multiplexed container
         self.decoded += 1
         self.latest.update(values)
         self.updated.add(message.name)
