@@ -43,26 +43,20 @@ def main() -> int:
     args = parser.parse_args()
 
     from can_gateway.adapters.logfile import read_frames
+    from can_gateway.bench.replay import simulated_log
     from can_gateway.cli.replay import REPLAY_BATCH, decision_line, replay_frames
     from can_gateway.config import Settings
     from can_gateway.runtime import build_pipeline
-    from can_gateway.sim.buslog import write_bus_log
-    from can_gateway.sim.simulate import simulate
 
     settings = Settings()
     probe = build_pipeline(settings, args.model)  # fails early, with one line, without a model
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "bus.log"
-        cycles = max(1, round(args.hours * 3600 / 38))
-        while True:
-            result = simulate(cycles, args.seed)
-            if result.duration_s >= args.hours * 3600:
-                break
-            cycles = int(cycles * args.hours * 3600 / result.duration_s) + 2
-        n_frames = write_bus_log(result, log)
-        machine_s = result.duration_s
+        log, machine_s, n_frames = simulated_log(
+            Path(tmp) / "bus.log", args.hours * 3600, args.seed
+        )
+        samples = n_frames // 2  # two machine messages per 20 ms sample
         print(
-            f"log: {cycles} cycles, {machine_s / 3600:.2f} h machine time, {n_frames} frames, {log.stat().st_size / 1e6:.1f} MB"
+            f"log: {machine_s / 3600:.2f} h machine time, {n_frames} frames, {log.stat().st_size / 1e6:.1f} MB"
         )
         print(
             f"model: {probe.scorer.__class__.__name__} window {probe.spec.window}; {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"
@@ -108,7 +102,6 @@ def main() -> int:
             f"{'':34} {'wall s':>8} {'cpu s':>8} {'x real time':>12} {'us/sample':>10}  (median of)"
         )
         for name, wall, cpu, _count, runs in rows:
-            samples = len(result.t)
             print(
                 f"{name:34} {wall:8.2f} {cpu:8.2f} {machine_s / wall:12.0f} {1e6 * wall / samples:10.1f}  ({runs})"
             )
@@ -118,7 +111,7 @@ def main() -> int:
             f"one hour of machine time replays in {main_wall * 3600 / machine_s:.2f} s wall ({rows[1][2] * 3600 / machine_s:.2f} s CPU); target < 10 s"
         )
         print(f"batching speed-up over one model call per tick: {rows[2][1] / main_wall:.2f}x")
-        print(f"decisions per run: {rows[1][3]} for {len(result.t)} samples")
+        print(f"decisions per run: {rows[1][3]} for {samples} samples")
     return 0
 
 
