@@ -102,42 +102,61 @@ def test_late_frames_do_not_pull_ticks_ahead(short_log):
     assert driver.late_frames == len(backlog)
 
 
-def test_live_run_counts_commands_a_host_stall_delays_past_the_window(tmp_path, monkeypatch):
-    """A gateway held up at the window's end sends those commands late, it does not lose them.
+@pytest.mark.parametrize(
+    "held_up",
+    [
+        # the gateway, 60 ms before the window's end: its last commands leave after the
+        # window. Counted by bus stamp within the window: 17 of 20 (0.6-0.87 by hand).
+        "gateway",
+        # the machine, 50 ms before the window opens: it sends the samples it owes in a
+        # burst inside the window, several per 20 ms tick. Per sent sample: 20 of 22.
+        "machine",
+    ],
+)
+def test_live_run_commands_per_sample_survives_a_host_stall(tmp_path, monkeypatch, held_up):
+    """A host stall delays or bunches frames; the gateway still answers every 20 ms period.
 
-    Counted by bus stamps within the window, a 150 ms stall just before the end read as
-    0.6-0.87 commands per sample (and once failed CI); counted by tick time, it is 1.
+    Host stalls on the shared build box failed CI twice as about 0.7 commands per sample.
     """
     import time
     import types
 
     from can_gateway import service as service_module
     from can_gateway.bench import live
+    from can_gateway.sim import player as player_module
 
     model = make_tiny_model(tmp_path)
-    handle = service_module.GatewayService._handle
     warmup, duration = 0.3, 0.4
     stall = {"at": math.inf, "done": False}
 
-    def stalling_handle(self, results):
-        if not stall["done"] and time.time() >= stall["at"]:
-            stall["done"] = True
-            time.sleep(0.15)
-        return handle(self, results)
+    def stalled(method):
+        def wrapper(self, *args):
+            if not stall["done"] and time.time() >= stall["at"]:
+                stall["done"] = True
+                time.sleep(0.15)
+            return method(self, *args)
+
+        return wrapper
 
     def sleep(seconds):
-        if seconds == duration:  # the measured window starts now: stall 60 ms before its end
+        if held_up == "machine" and seconds == warmup:
+            stall["at"] = time.time() + warmup - 0.05
+        if held_up == "gateway" and seconds == duration:
             stall["at"] = time.time() + duration - 0.06
         time.sleep(seconds)
 
     clock = types.SimpleNamespace(**{n: getattr(time, n) for n in dir(time) if n[0] != "_"})
     clock.sleep = sleep
-    monkeypatch.setattr(service_module.GatewayService, "_handle", stalling_handle)
     monkeypatch.setattr(live, "time", clock)
+    if held_up == "gateway":
+        cls, name = service_module.GatewayService, "_handle"
+    else:
+        cls, name = player_module.MachinePlayer, "_send"
+    monkeypatch.setattr(cls, name, stalled(getattr(cls, name)))
     run = live.run_live("gateway", 0.0, duration, model=model, warmup_s=warmup)
     assert stall["done"]
-    assert run.samples >= 15
-    assert run.samples - 1 <= run.commands <= run.samples + 1
+    assert run.samples >= 12
+    assert run.samples - 1 <= run.commands <= run.samples
 
 
 def test_bench_plumbing_produces_every_key(tmp_path):

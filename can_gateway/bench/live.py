@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import math
 import os
 import threading
 import time
@@ -109,9 +110,9 @@ class LiveRun:
     background_fps: float  # achieved
     duration_s: float
     latencies_us: list[float] = field(default_factory=list)
-    # gateway: commands of the ticks due in the window, counted by tick time once it caught
-    # up (a stall at the window's end delays them, it does not lose them); others: commands
-    # stamped on the bus within the window
+    # gateway: 20 ms periods of the window in which the machine completed a sample, and how
+    # many of those periods' ticks sent a command, counted by tick once the gateway caught up;
+    # naive/echo (answer each sample): samples sent and commands stamped within the window
     commands: int = 0
     samples: int = 0
     machine_frames_sent: int = 0
@@ -205,7 +206,7 @@ def run_live(
     before = {t.ident for t in threading.enumerate()}
     service: Any = None
     naive: Any = None
-    ticks_run: list[tuple[float, bool]] = []  # gateway: (tick time, command sent)
+    ticks_run: list[tuple[float, bool]] = []  # gateway: (decision's sample time, command sent)
     loop_box: list[asyncio.AbstractEventLoop] = []
     gateway_thread: threading.Thread | None = None
     if kind == "gateway":
@@ -297,18 +298,26 @@ def run_live(
     early = float("nan")
     if service is not None and service.pipeline.counters.ticks:
         early = service.driver.early_ticks / service.pipeline.counters.ticks
-    samples = sum(1 for t, _ in machine_sent if measured_from <= t <= measured_to) // 2
+    # the second frame of each sample completes it (the player sends both, nothing dropped)
+    completed = [t for t, _ in machine_sent[1::2] if measured_from <= t <= measured_to]
+    if service is not None:
+        # The gateway answers per 20 ms tick, by design. After a host stall the in-process
+        # machine sends the samples it owes in a burst, several in one period: one tick
+        # answers them all. Per sent sample, that read as 0.7 commands per sample.
+        period, delay = service.pipeline.period, service.pipeline.spec.delay_s
+        periods = {math.floor(t / period) for t in completed}
+        # a tick's decision is about the sample of its period: t = period start - delay
+        answered = {round((t + delay) / period) for t, sent in list(ticks_run) if sent}
+        samples, commands = len(periods), len(periods & answered)
+    else:
+        samples, commands = len(completed), len(in_window)
     return LiveRun(
         kind=kind,
         background_fps_requested=background_fps,
         background_fps=background.achieved_fps,
         duration_s=duration_s,
         latencies_us=latencies,
-        commands=(
-            sum(1 for t, sent in list(ticks_run) if sent and measured_from <= t <= measured_to)
-            if service is not None
-            else len(in_window)
-        ),
+        commands=commands,
         samples=samples,
         machine_frames_sent=player.frames_sent,
         machine_frames_lost=max(0, lost),
