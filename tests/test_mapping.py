@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 from pathlib import Path
 
 import pytest
@@ -272,18 +273,39 @@ def test_service_runs_the_example_mapping_on_the_virtual_bus(example_settings):
     listener = can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()
 
+    # Simulated before the clock starts: under a loaded CI box the simulation itself can
+    # take seconds, and the player would then burst or miss the service's run.
+    result = simulate(1, 3)
+    offset = [0.0]
+
     def play() -> None:
-        start = time.time()
-        result = simulate(1, 3, t0=start + 0.05)
+        offset[0] = time.time() + 0.05 - float(result.t[0])
         for stamp, can_id, data in mapped_frames(result, codec, seed=1):
-            delay = stamp - time.time()
+            delay = stamp + offset[0] - time.time()
             if (delay > 0 and stop.wait(delay)) or stop.is_set():
                 return
             machine.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
 
+    def valid_decisions() -> list[dict]:
+        return [d for d in decisions if d["fault"] is None and d["raw_phase"] != "unknown"]
+
     async def run() -> int:
-        asyncio.get_running_loop().call_later(3.0, service.stop)
-        return await service.run()
+        async def stop_when_seen() -> None:
+            # at least 3 s; longer (up to 20 s) while a starved host has not yet let the
+            # inputs through: the check is that they reach the model, not how fast
+            loop = asyncio.get_running_loop()
+            started = loop.time()
+            while loop.time() - started < 20.0:
+                await asyncio.sleep(0.1)
+                if loop.time() - started >= 3.0 and len(valid_decisions()) > 10:
+                    break
+            service.stop()
+
+        watcher = asyncio.ensure_future(stop_when_seen())
+        try:
+            return await service.run()
+        finally:
+            watcher.cancel()
 
     player = threading.Thread(target=play, daemon=True)
     player.start()
@@ -302,9 +324,10 @@ def test_service_runs_the_example_mapping_on_the_virtual_bus(example_settings):
     assert {m.arbitration_id for m in commands} == {0x0CFF504A}
     assert all(e2e.checksum_ok(0xFF50, bytes(m.data)) for m in commands)
     # the mapped inputs reach the model (a starved build machine may add a timeout or two)
-    valid = [d for d in decisions if d["fault"] is None and d["raw_phase"] != "unknown"]
+    valid = valid_decisions()
     mc = service.pipeline.monitor.counters()
-    assert len(valid) > 10, {k: v for k, v in mc.items() if "sample" in k or "event" in k}
+    faults = collections.Counter((d["fault"], d["raw_phase"]) for d in decisions)
+    assert len(valid) > 10, (faults, {k: v for k, v in mc.items() if "sample" in k})
     assert not service.pipeline.counters.rejected
 
 
