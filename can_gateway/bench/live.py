@@ -270,12 +270,11 @@ def run_live(
     player.stop()
     time.sleep(0.1)  # the last commands land
     if service is not None:
-        # A gateway held up by the host at the window's end owes those ticks still; one more
+        # A gateway held up by the host at the window's end still owes those ticks; one more
         # than a second behind has not kept up, and its missing commands count against it.
         catch_up = time.monotonic() + 1.0
         while (not ticks_run or ticks_run[-1][0] < measured_to) and time.monotonic() < catch_up:
             time.sleep(0.01)
-    if service is not None:
         loop_box[0].call_soon_threadsafe(service.stop)
         assert gateway_thread is not None
         gateway_thread.join(5.0)

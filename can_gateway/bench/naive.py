@@ -36,9 +36,10 @@ class NaiveGateway:
 
         from can_gateway.paths import default_dbc
 
-        db = cantools.database.load_file(str(dbc_path or default_dbc()))
+        path = dbc_path or default_dbc()
+        db = cantools.database.load_file(str(path))
         if not isinstance(db, cantools.database.can.Database):
-            raise ValueError(f"{dbc_path or default_dbc()} is not a CAN database")
+            raise ValueError(f"{path} is not a CAN database")
         self.db = db
         sidecar = json.loads(Path(str(model_path) + ".json").read_text())
         features = sidecar["features"]
