@@ -55,6 +55,14 @@ class ModelBundle:
     def window(self) -> int:
         return self.spec.window
 
+    @property
+    def torchscript_path(self) -> Path:
+        """The TorchScript export beside the ONNX file, as `export` named it in the sidecar."""
+        name = self.sidecar.get("torchscript_file")
+        if not isinstance(name, str) or not Path(name).name:
+            return self.onnx_path.with_suffix(".pt")  # a sidecar written before the key
+        return self.onnx_path.with_name(Path(name).name)  # never a path out of the directory
+
 
 def sidecar_path_for(onnx_path: Path) -> Path:
     return onnx_path.with_name(onnx_path.name + ".json")

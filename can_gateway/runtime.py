@@ -52,7 +52,7 @@ def build_pipeline(
         backend = settings.model.backend
         scorer_path = bundle.onnx_path
         if backend == "torchscript":
-            scorer_path = bundle.onnx_path.with_suffix(".pt")
+            scorer_path = bundle.torchscript_path
             if not scorer_path.exists():
                 raise StartupError(f"model.backend 'torchscript': {scorer_path} does not exist")
         scorer = open_scorer(scorer_path, backend, threads=settings.model.threads)

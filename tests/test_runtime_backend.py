@@ -56,3 +56,21 @@ def test_torchscript_backend_without_torch_is_one_line(tmp_path, monkeypatch) ->
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ModuleNotFoundError
     with pytest.raises(StartupError, match="needs 'torch'"):
         build_pipeline(_settings(tmp_path, "torchscript"))
+
+
+def test_torchscript_file_is_the_one_the_sidecar_names(tmp_path) -> None:
+    import json
+    import shutil
+
+    from can_gateway.model import load_model_bundle
+
+    model = tmp_path / "m.onnx"
+    shutil.copy(default_model(), model)
+    sidecar = json.loads(default_model().with_name(default_model().name + ".json").read_text())
+    sidecar["onnx_file"] = model.name
+    sidecar["torchscript_file"] = "../elsewhere/renamed.pt"
+    (tmp_path / "m.onnx.json").write_text(json.dumps(sidecar))
+    assert load_model_bundle(model).torchscript_path == tmp_path / "renamed.pt"
+    del sidecar["torchscript_file"]  # a sidecar from before the key: the .pt beside it
+    (tmp_path / "m.onnx.json").write_text(json.dumps(sidecar))
+    assert load_model_bundle(model).torchscript_path == tmp_path / "m.pt"
