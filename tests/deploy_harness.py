@@ -19,6 +19,7 @@ import os
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -34,6 +35,32 @@ from can_gateway.adapters.codec import Codec, Decoded
 from can_gateway.core.signals import COMMAND_MESSAGE
 
 ROOT = Path(__file__).resolve().parents[1]
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; not exported by Python
+
+
+def _wall_minus_monotonic() -> float:
+    """time.time() - time.monotonic(), from the read least disturbed by preemption."""
+    best = (float("inf"), 0.0)
+    for _ in range(20):
+        before = time.monotonic()
+        wall = time.time()
+        after = time.monotonic()
+        best = min(best, (after - before, wall - (before + after) / 2))
+    return best[1]
+
+
+WALL_MINUS_MONOTONIC = _wall_minus_monotonic()
+
+
+def kernel_stamp_to_monotonic(stamp: float) -> float:
+    """A kernel receive stamp (wall clock) on the monotonic clock the tests measure with.
+
+    One offset for the whole run: the listener's and the recorder's stamps stay in the
+    order the kernel gave them.
+    """
+    return stamp - WALL_MINUS_MONOTONIC
+
+
 MULTICAST_GROUP = "239.74.163.2"  # python-can's default IPv4 group; port chosen per run
 
 
@@ -68,6 +95,9 @@ class NotifyListener:
             self.path = os.path.join(self.directory, "notify")
             self._sock.bind(self.path)
         self._sock.settimeout(0.05)
+        # The kernel stamps each datagram on arrival: the times below are when the service
+        # sent, not when this thread got round to reading (late on a loaded box).
+        self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="notify-listener", daemon=True)
@@ -76,12 +106,16 @@ class NotifyListener:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self._sock.recv(4096)
+                data, ancillary, _, _ = self._sock.recvmsg(4096, socket.CMSG_SPACE(16))
             except TimeoutError:
                 continue
             except OSError:
                 return
             now = time.monotonic()
+            for level, kind, stamp in ancillary:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(stamp) >= 16:
+                    sec, nsec = struct.unpack("@ll", stamp[:16])
+                    now = kernel_stamp_to_monotonic(sec + nsec * 1e-9)
             with self._lock:
                 for line in data.decode(errors="replace").splitlines():
                     self.messages.append((now, line))
@@ -183,7 +217,7 @@ class MachinePlayer:
 
 @dataclass(frozen=True)
 class Command:
-    t: float  # monotonic, when this process received it
+    t: float  # monotonic, when the frame reached this process's socket (kernel stamp)
     values: dict[str, float]
 
 
@@ -212,7 +246,9 @@ class BusRecorder:
                 return
             if msg is None or ((msg.arbitration_id >> 8) & 0xFFFF) != self._pgn:
                 continue
-            now = time.monotonic()
+            # The kernel stamps arrival (SO_TIMESTAMPNS); this thread may run much later on a
+            # loaded box, and "when did the gateway send it" is what the tests ask.
+            now = kernel_stamp_to_monotonic(msg.timestamp) if msg.timestamp else time.monotonic()
             result = self.codec.decode(
                 msg.arbitration_id, bytes(msg.data), is_extended=msg.is_extended_id
             )

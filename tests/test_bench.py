@@ -155,7 +155,10 @@ def test_live_run_commands_per_sample_survives_a_host_stall(tmp_path, monkeypatc
     monkeypatch.setattr(cls, name, stalled(getattr(cls, name)))
     run = live.run_live("gateway", 0.0, duration, model=model, warmup_s=warmup)
     assert stall["done"]
-    assert run.samples >= 12
+    # 15 periods are left after the stall on an idle box; 13-20 under 3 busy loops and 10 once
+    # in CI. The floor only keeps the count from being vacuous (0 of 0); what is under test is
+    # one command per period, which per-sample counting failed with 2-3 missing.
+    assert run.samples >= 5
     assert run.samples - 1 <= run.commands <= run.samples
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import itertools
 import os
 import shutil
 import signal
@@ -138,9 +139,14 @@ def test_ready_watchdog_stopping_and_the_safe_command_last(
     commands = machine.recorder.snapshot()
     assert _is_safe(commands[-1].values), commands[-1].values
     assert commands[-1].t > signalled
-    assert (
-        len([c for c in commands if c.t > signalled]) <= 3
-    )  # at most a tick or two, then the safe one
+    # Once stopping, no tick runs: after STOPPING=1 only the safe command. Between the signal
+    # and STOPPING=1 a host stall can leave ticks owed, sent back to back when the service
+    # runs again (11 in 214 ms once, under 4 busy loops); a service that went on ticking
+    # would send them 20 ms apart.
+    assert all(_is_safe(c.values) for c in commands if c.t >= stopping)
+    after_signal = [c.t for c in commands if signalled < c.t < stopping]
+    paced = [b - a for a, b in itertools.pairwise([signalled, *after_signal]) if b - a >= 0.015]
+    assert len(paced) <= 2, f"{len(after_signal)} commands after the signal, {len(paced)} paced"
     assert machine.recorder.bad_frames == 0
 
 
@@ -401,8 +407,17 @@ def test_no_watchdog_while_ticks_stop_although_the_loop_runs(
         time.sleep(4 * PING_S)
         gateway.player.paused.set()
         frozen.append(time.time())
+        # A gateway thread that the host held up still owes the ticks due by the frozen
+        # clock (4 ran after the freeze once, under 4 busy loops): that is progress made
+        # before the freeze, so the frozen time counts from when they have run.
+        service = gateway.service
+        settle = service.settings.gateway.settle_s
+        catch_up = time.monotonic() + 1.0
+        while (due := service.driver.next_tick_t) is not None and due <= frozen[0] - settle:
+            assert time.monotonic() < catch_up, "the gateway did not catch up"
+            time.sleep(0.005)
         frozen_at = time.monotonic()
-        ticks_before = gateway.service.pipeline.counters.ticks
+        ticks_before = service.pipeline.counters.ticks
         time.sleep(STALL_S + 6 * PING_S)
         # The loop is alive: it runs a callback handed to it now.
         alive = threading.Event()
