@@ -244,6 +244,34 @@ def test_codec_range_rejections_count_as_implausible():
     assert not feeder.monitor.sample(feeder.t).valid
 
 
+def test_a_rejection_for_an_unknown_reason_makes_the_message_unusable():
+    """Fail safe: a reason the monitor does not know is not taken as "no data" (hypothesis
+    found a valid sample right after such a rejection)."""
+    feeder = started()
+    feeder.t += PERIOD
+    feeder.frame(DRV)
+    verdict = feeder.monitor.on_frame(feeder.t, HYD, FakeRejected("something_new", HYD))
+    assert not verdict.accepted
+    assert feeder.monitor.counters()["verdict.something_new"] == 1
+    assert not feeder.monitor.sample(feeder.t).valid
+    # then it recovers like any fault: after recovery_samples clean cycles
+    recovery = [feeder.cycle().valid for _ in range(MonitorConfig().recovery_samples)]
+    assert recovery == [False] * (len(recovery) - 1) + [True]
+
+
+def test_every_codec_reason_has_a_meaning_for_the_monitor():
+    from can_gateway.adapters.codec import RejectReason
+    from can_gateway.core.monitor import (
+        E2E_ERROR_REASONS,
+        IMPLAUSIBLE_REASONS,
+        NO_DATA_REASONS,
+    )
+
+    classes = (E2E_ERROR_REASONS, IMPLAUSIBLE_REASONS, NO_DATA_REASONS)
+    assert {r.value for r in RejectReason} == set().union(*classes)
+    assert sum(len(c) for c in classes) == len(RejectReason)  # each in exactly one
+
+
 def test_frames_without_a_message_only_count():
     feeder = started()
     feeder.t += PERIOD

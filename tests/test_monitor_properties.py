@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from can_gateway.core.monitor import (
@@ -174,6 +174,11 @@ def check_sample(sample, t: float, oracle: Oracle) -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(ops)
+# Found by hypothesis: a rejection for a reason the monitor did not know was taken as no data.
+@example(
+    [("good_cycles", 4, 0, 0, None), ("rejected", 0.02, HYD, "something_new", None)]
+    + [("sample", 0.02, None, None, None)]
+)
 def test_any_sequence_is_safe_and_counted(sequence):
     run(sequence)
 

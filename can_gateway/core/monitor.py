@@ -106,6 +106,11 @@ class Fault(StrEnum):
 # Codec reject reasons (can_gateway.adapters.codec.RejectReason values) by what they mean here.
 E2E_ERROR_REASONS: Final = frozenset({"bad_crc", "wrong_length", "decode_error"})
 IMPLAUSIBLE_REASONS: Final = frozenset({"out_of_range", "not_finite"})
+# Frames that carry no data for the message they name: nothing to judge it by. Any reason not
+# listed anywhere here (a newer codec's) makes the message unusable: unknown is not OK.
+NO_DATA_REASONS: Final = frozenset(
+    {"remote_frame", "source_address", "not_extended", "unknown_id", "error_frame"}
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -458,11 +463,11 @@ class InputMonitor:
             self._record_check(message, rx, CheckStatus.ERROR)
             self._make_unusable(rx)
             return self._verdict(FrameVerdict(reason, False, message, CheckStatus.ERROR, rx.state))
-        if reason in IMPLAUSIBLE_REASONS:
-            # Intact on the wire but the value is not believable: not usable, E2E window untouched.
-            self._make_unusable(rx)
+        if reason in NO_DATA_REASONS:
             return self._verdict(FrameVerdict(reason, False, message, None, rx.state))
-        # remote_frame, source_address, ...: no data from this message, nothing to judge.
+        # Intact on the wire but the value is not believable (or rejected for a reason this
+        # monitor does not know): not usable, E2E window untouched.
+        self._make_unusable(rx)
         return self._verdict(FrameVerdict(reason, False, message, None, rx.state))
 
     def _on_decoded(self, t: float, message: Any, counter: Any, values: Any) -> FrameVerdict:
