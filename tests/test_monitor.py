@@ -8,6 +8,9 @@ from dataclasses import dataclass, field
 import pytest
 
 from can_gateway.core.monitor import (
+    E2E_ERROR_REASONS,
+    IMPLAUSIBLE_REASONS,
+    NO_DATA_REASONS,
     TRANSITIONS,
     CheckStatus,
     E2EState,
@@ -261,11 +264,6 @@ def test_a_rejection_for_an_unknown_reason_makes_the_message_unusable():
 
 def test_every_codec_reason_has_a_meaning_for_the_monitor():
     from can_gateway.adapters.codec import RejectReason
-    from can_gateway.core.monitor import (
-        E2E_ERROR_REASONS,
-        IMPLAUSIBLE_REASONS,
-        NO_DATA_REASONS,
-    )
 
     classes = (E2E_ERROR_REASONS, IMPLAUSIBLE_REASONS, NO_DATA_REASONS)
     assert {r.value for r in RejectReason} == set().union(*classes)

@@ -176,8 +176,11 @@ def check_sample(sample, t: float, oracle: Oracle) -> None:
 @given(ops)
 # Found by hypothesis: a rejection for a reason the monitor did not know was taken as no data.
 @example(
-    [("good_cycles", 4, 0, 0, None), ("rejected", 0.02, HYD, "something_new", None)]
-    + [("sample", 0.02, None, None, None)]
+    [
+        ("good_cycles", 4, 0, 0, None),
+        ("rejected", 0.02, HYD, "something_new", None),
+        ("sample", 0.02, None, None, None),
+    ]
 )
 def test_any_sequence_is_safe_and_counted(sequence):
     run(sequence)
