@@ -47,6 +47,7 @@ FAULT_VALUES = {
     "bus_fault": 4,
     "low_confidence": 5,
     "starting": 6,
+    "out_of_distribution": 7,
 }
 BUS_FAULT_HOLD_S = 1.0  # error frames keep RegenEnable 0 this long after the last one
 
@@ -205,6 +206,7 @@ class Pipeline:
         monitor: Any | None = None,
         perf_counter: Callable[[], float] | None = None,
         on_inference: Callable[[float], None] | None = None,
+        on_sample: Callable[[float, list[float] | None], None] | None = None,
         max_batch: int = 256,
     ) -> None:
         from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
@@ -242,6 +244,8 @@ class Pipeline:
         self.events: list[Event] = []
         self._perf = perf_counter
         self._on_inference = on_inference
+        # Sees each 50 Hz sample as the model gets it (None: invalid); log_samples uses it.
+        self._on_sample = on_sample
         self._source_addresses = frozenset(config.bus.source_addresses)
 
         self.command_id = codec.frame_id(COMMAND_MESSAGE, config.gateway.source_address)
@@ -374,6 +378,8 @@ class Pipeline:
                 valid, fault = False, "input_invalid"
         else:
             valid = False
+        if self._on_sample is not None:
+            self._on_sample(sample_t, row_values if valid else None)
         if valid:
             window = self.features.push(row_values)
             speed = row_values[self._speed_index]

@@ -67,6 +67,7 @@ class FaultCode(IntEnum):
     BUS_FAULT = 4
     LOW_CONFIDENCE = 5
     STARTING = 6
+    OUT_OF_DISTRIBUTION = 7
 
     @property
     def label(self) -> str:
