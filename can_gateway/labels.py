@@ -119,7 +119,9 @@ def read_labels(path: str | Path) -> Labels:
 
 def _segments(p: Path, header: list[str], rows: list[tuple[int, list[str]]]) -> Labels:
     i_start, i_end, i_phase = header.index("start"), header.index("end"), header.index("phase")
-    starts, ends, phases = [], [], []
+    starts: list[float] = []
+    ends: list[float] = []
+    phases: list[int] = []
     for line, row in rows:
         where = f"{p}:{line}"
         if len(row) <= max(i_start, i_end, i_phase):
@@ -144,7 +146,8 @@ def _segments(p: Path, header: list[str], rows: list[tuple[int, list[str]]]) -> 
 
 def _rows(p: Path, header: list[str], rows: list[tuple[int, list[str]]]) -> Labels:
     i_t, i_phase = header.index("t"), header.index("phase")
-    times, phases = [], []
+    times: list[float] = []
+    phases: list[int] = []
     for line, row in rows:
         where = f"{p}:{line}"
         if len(row) <= max(i_t, i_phase):
@@ -159,10 +162,10 @@ def _rows(p: Path, header: list[str], rows: list[tuple[int, list[str]]]) -> Labe
         phases.append(_phase(row[i_phase], where))
     if not times:
         raise LabelsError(f"{p}: no labels after the header")
-    t = np.asarray(times)
+    centres = np.asarray(times, dtype=np.float64)
     # A row labels its sample: [t - period/2, t + period/2), gaps between rows stay unlabelled.
     half = SAMPLE_PERIOD_S / 2
-    return Labels(t - half, t + half, np.asarray(phases, np.int64), str(p))
+    return Labels(centres - half, centres + half, np.asarray(phases, np.int64), str(p))
 
 
 def segments_from_samples(
