@@ -1,0 +1,55 @@
+"""train/study.py: recordings kept apart, loading<->unloading counted across UNKNOWN."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from can_gateway.core.features import FeatureSpec, Normaliser
+from can_gateway.sim.simulate import simulate
+from can_gateway.train.dataset import Recording
+from can_gateway.train.study import (
+    NamedRecording,
+    direct_loading_unloading,
+    fit_normaliser,
+    windows_of,
+)
+
+
+def test_direct_loading_unloading_ignores_unknown_between() -> None:
+    assert direct_loading_unloading([0, 1, 1, 0, 2, 2, 0]) == 0
+    assert direct_loading_unloading([0, 1, 1, 2, 2, 0]) == 1
+    assert direct_loading_unloading([1, 3, 3, 2]) == 1
+    assert direct_loading_unloading([1, 3, 0, 3, 2, 3, 0]) == 0
+    assert direct_loading_unloading([2, 3, 1, 3, 2]) == 2
+
+
+@given(st.lists(st.integers(0, 3), max_size=60))
+def test_direct_count_matches_a_plain_loop(phases: list[int]) -> None:
+    known = [p for p in phases if p != 3]
+    runs = [p for i, p in enumerate(known) if i == 0 or known[i - 1] != p]
+    expected = sum(1 for a, b in zip(runs, runs[1:], strict=False) if {a, b} == {1, 2})
+    assert direct_loading_unloading(phases) == expected
+
+
+def test_windows_never_span_two_recordings() -> None:
+    a = Recording.from_simulation(simulate(1, seed=1))
+    b = Recording.from_simulation(simulate(1, seed=2))
+    recs = [NamedRecording("a", a), NamedRecording("b", b)]
+    spec = FeatureSpec(Normaliser((0.0,) * 5, (1.0,) * 5), window=9)
+    ws = windows_of(recs, spec)
+    assert len(ws) == (len(a) - 8) + (len(b) - 8)
+    # b's first window starts at b's first sample, filtered from b's own start (no carry from a).
+    first_b = ws.x[len(a) - 8]
+    pressures = [0, 3, 4]
+    assert np.allclose(first_b[0, pressures], b.signals[0, pressures], atol=1e-3)
+    assert ws.t[len(a) - 8] == b.t[8]
+
+
+def test_the_normaliser_sees_training_recordings_only() -> None:
+    a = NamedRecording("a", Recording.from_simulation(simulate(1, seed=1)))
+    scaled = Recording.from_simulation(simulate(1, seed=1))
+    big = NamedRecording("big", Recording(**{**scaled.__dict__, "signals": scaled.signals * 10}))
+    assert fit_normaliser([a], 0.1) != fit_normaliser([a, big], 0.1)
+    assert fit_normaliser([a], 0.1) == fit_normaliser([a], 0.1)
