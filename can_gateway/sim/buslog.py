@@ -6,7 +6,9 @@ drive ECU about 6 ms after the sample instant, each with 0.3 ms gaussian
 jitter, so the stamps are strictly increasing. Values are clipped to the DBC
 ranges and encoded through the Codec with counter and CRC; each message has
 its own counter 0..15 that wraps. The jitter comes from a Generator seeded
-with `seed`: same result and seed, same bytes.
+with `seed`: same result and seed, same bytes. Frames a result marks as
+missing (`SimulationResult.missing_frames`, sensor dropouts of a domain) are not
+written at all.
 """
 
 from __future__ import annotations
@@ -73,8 +75,14 @@ def frames(
     ids = {name: codec.frame_id(name) for name in FRAME_OFFSET_S}
     # the caller's dict (a player's running counters) is advanced in place
     counter = counters if counters is not None else dict.fromkeys(FRAME_OFFSET_S, 0)
+    # frames a message never sent (simulate_domain's dropouts): no line, and the ECU's
+    # counter does not advance, so the receiver sees a gap and a timeout, not a bad counter
+    missing = {name: result.missing_frames.get(name) for name in (HYDRAULICS, DRIVE)}
     for k in range(n):
         for name in (HYDRAULICS, DRIVE):
+            gap = missing[name]
+            if gap is not None and gap[k]:
+                continue
             data = codec.encode(name, values[name][k], counter[name])
             counter[name] = (counter[name] + 1) % 16
             yield float(stamps[name][k]), ids[name], data
@@ -101,11 +109,12 @@ def _decimals(scale: float) -> int:
     return max(0, int(round(-np.log10(scale)))) if scale < 1 else 0
 
 
-def write_truth_csv(result: SimulationResult, path: str | Path) -> None:
+def write_truth_csv(result: SimulationResult, path: str | Path, *, extra: bool = False) -> None:
     """Columns t, phase (travel/loading/unloading), then the five INPUT_SIGNALS in DBC units.
 
     `phase` is `result.phase`, i.e. after any label noise the run was asked for; the
-    signals are exactly the values the bus log carries.
+    signals are exactly the values the bus log carries. `extra` appends the columns
+    `cycle` (index) and `variant` (its cycle variant) after them.
     """
     from can_gateway.sim.sensors import dbc_limits
 
@@ -114,17 +123,20 @@ def write_truth_csv(result: SimulationResult, path: str | Path) -> None:
     labels = [Phase(p).label for p in range(3)]
     with open(path, "w", encoding="ascii", newline="") as fh:
         writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(["t", "phase", *INPUT_SIGNALS])
-        for t, phase, row in zip(
-            result.t.tolist(), result.phase.tolist(), result.signals.tolist(), strict=True
+        writer.writerow(["t", "phase", *INPUT_SIGNALS, *(["cycle", "variant"] if extra else [])])
+        variants = [c.variant for c in result.cycles_info]
+        cycles = result.cycle.tolist()
+        for k, (t, phase, row) in enumerate(
+            zip(result.t.tolist(), result.phase.tolist(), result.signals.tolist(), strict=True)
         ):
-            writer.writerow(
-                [
-                    f"{t:.6f}",
-                    labels[phase],
-                    *(f.format(v) for f, v in zip(formats, row, strict=True)),
-                ]
-            )
+            line = [
+                f"{t:.6f}",
+                labels[phase],
+                *(f.format(v) for f, v in zip(formats, row, strict=True)),
+            ]
+            if extra:
+                line += [str(cycles[k]), variants[cycles[k]]]
+            writer.writerow(line)
 
 
 def read_truth_csv(

@@ -232,9 +232,70 @@ PROFILES: dict[str, DriverProfile] = {
             oscillation=0.0,
             variability=0.18,
         ),
+        # Two styles beyond the paper's four drivers (issue 14): a beginner who corrects a lot
+        # and crowds slowly, and a production driver who overlaps every motion.
+        DriverProfile(
+            name="hesitant",
+            forward_kmh=7.0,
+            reverse_kmh=6.0,
+            accel_mps2=0.6,
+            decel_mps2=1.0,
+            heap_entry_kmh=3.0,
+            push_share=0.55,
+            load_s=5.8,
+            crowd_strokes=(4, 6),
+            breakout_bar=140.0,
+            dump_s=2.0,
+            dump_portions=(2, 4),
+            return_s=1.5,
+            lift_mps=0.3,
+            lift_while_reversing=0.05,
+            lift_start=0.4,
+            dwell_s=1.1,
+            shift_early_kmh=0.2,
+            neutral_prob=0.5,
+            pause_prob=0.2,
+            pause_s=(5.0, 20.0),
+            redig_prob=0.35,
+            hesitate_prob=0.75,
+            reverse_in_return=0.0,
+            oscillation=0.0,
+            variability=0.2,
+        ),
+        DriverProfile(
+            name="smooth_fast",
+            forward_kmh=14.0,
+            reverse_kmh=12.0,
+            accel_mps2=1.4,
+            decel_mps2=1.7,
+            heap_entry_kmh=5.5,
+            push_share=0.9,
+            load_s=3.0,
+            crowd_strokes=(1, 2),
+            breakout_bar=200.0,
+            dump_s=0.8,
+            dump_portions=(1, 1),
+            return_s=0.6,
+            lift_mps=0.75,
+            lift_while_reversing=0.9,
+            lift_start=0.0,
+            dwell_s=0.1,
+            shift_early_kmh=4.0,
+            neutral_prob=0.02,
+            pause_prob=0.04,
+            pause_s=(3.0, 8.0),
+            redig_prob=0.04,
+            hesitate_prob=0.0,
+            reverse_in_return=0.85,
+            oscillation=0.0,
+            variability=0.06,
+        ),
     )
 }
+# The classic profile's drivers (the paper's four plus a novice), rotated by default by simulate().
 DRIVER_PROFILES: tuple[str, ...] = ("experienced", "aggressive", "untuned", "senior", "novice")
+# Every driver style; indices of the classic five are the same as in DRIVER_PROFILES.
+ALL_DRIVERS: tuple[str, ...] = (*DRIVER_PROFILES, "hesitant", "smooth_fast")
 
 _F = float(Direction.FORWARD)
 _R = float(Direction.REVERSE)
@@ -294,6 +355,7 @@ class Plan:
         "bucket_dig",
         "payload",
         "phase",
+        "drag",
     )
 
     def __init__(self, params: MachineParams) -> None:
@@ -321,6 +383,7 @@ class Plan:
         bucket_dig: FloatArray | float = 0.0,
         payload: FloatArray | float | None = None,
         phase: Phase = Phase.TRAVEL,
+        drag: FloatArray | float = 0.0,
     ) -> None:
         if n <= 0:
             return
@@ -335,6 +398,7 @@ class Plan:
             "bucket_dig": bucket_dig,
             "payload": self.payload if payload is None else payload,
             "phase": float(phase),
+            "drag": drag,  # extra ground resistance (a bucket dragged over the ground), as mu
         }
         for name, value in values.items():
             arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,))
@@ -518,7 +582,12 @@ class CycleDriver:
         angles = np.full(n, angle0)
         bucket_dig = np.zeros(n)
         boom_dig = np.zeros(n)
-        breakout = p.breakout_bar * (1.15 if wet else 1.0) * self._vary(ctx)
+        breakout = (
+            p.breakout_bar
+            * plan.params.dig_pressure_scale
+            * (1.15 if wet else 1.0)
+            * self._vary(ctx)
+        )
         for j in range(strokes):
             length = max(4, round(slot * rng.uniform(0.55, 0.85)))
             start = round(window_start + j * slot + rng.uniform(0, 0.1) * slot)
@@ -539,7 +608,9 @@ class CycleDriver:
         push[-release:] *= 1.0 - 0.85 * ease(release)
         velocity[-release:] *= 1.0 - ease(release)
         velocity[-1] = 0.0
-        bucket_dig += 6e-4 * push  # the heap's reaction to the push on the cutting edge
+        bucket_dig += (
+            plan.params.heap_reaction_bar_per_n * push
+        )  # the heap's reaction to the push on the cutting edge
         progress = (angles - angle0) / max(angle1 - angle0, 1e-6)
         penetration = 1.0 - np.exp(-t / 0.8)
         fill_shape = 0.25 * penetration + 0.75 * np.clip(progress, 0.0, 1.0)
@@ -628,10 +699,22 @@ class CycleDriver:
         )
 
     # --- one whole cycle --------------------------------------------------------------------
-    def truck_run(self, ctx: CycleContext) -> None:
-        """Reverse-out end to the truck, lifting; optional wait; dump; reverse away."""
+    def truck_run(
+        self,
+        ctx: CycleContext,
+        *,
+        wait: bool | None = None,
+        cruise_factor: float = 1.0,
+        lift_start: float | None = None,
+    ) -> None:
+        """Reverse-out end to the truck, lifting; optional wait; dump; reverse away.
+
+        None arguments are drawn from the driver's profile (the classic behaviour);
+        cycle variants (domains.py) fix them: `wait` for the truck, a carry's
+        `cruise_factor` on the driver's speed and share of the run before lifting.
+        """
         p, rng = ctx.profile, self.rng
-        wait_for_truck = rng.random() < p.pause_prob * 0.5
+        wait_for_truck = rng.random() < p.pause_prob * 0.5 if wait is None else wait
         if wait_for_truck and rng.random() < 0.6:  # most wait at the turning point, boom at carry
             self.paused, wait_for_truck = True, False
             self.stand(rng.uniform(*p.pause_s), _N if rng.random() < p.neutral_prob else None)
@@ -640,9 +723,9 @@ class CycleDriver:
             ctx,
             +1,
             ctx.truck_run_m,
-            p.forward_kmh * 0.9,
-            height_to=rng.uniform(3.0, 3.3),
-            lift_start=p.lift_start * self._vary(ctx),
+            p.forward_kmh * 0.9 * cruise_factor,
+            height_to=rng.uniform(3.0, 3.3) * self.plan.params.height_scale,
+            lift_start=p.lift_start * self._vary(ctx) if lift_start is None else lift_start,
             lift_mps=p.lift_mps * self._vary(ctx),
             angle_to=rng.uniform(42.0, 50.0),
             next_selector=_N if rng.random() < p.neutral_prob else None,
@@ -675,12 +758,24 @@ class CycleDriver:
             next_selector=_F,
         )
 
-    def heap_run(self, ctx: CycleContext) -> None:
-        """Approach, dig (maybe re-dig), reverse out of the heap."""
+    def heap_run(
+        self,
+        ctx: CycleContext,
+        *,
+        wait: bool | None = None,
+        redig: bool | None = None,
+        lift_while_reversing: bool | None = None,
+    ) -> None:
+        """Approach, dig (maybe re-dig), reverse out of the heap.
+
+        None arguments are drawn from the driver's profile (the classic behaviour);
+        cycle variants fix them.
+        """
         p, rng = ctx.profile, self.rng
         entry = p.heap_entry_kmh * self._vary(ctx)
         ground_to = 1.0 if rng.random() < 0.8 else 0.0
-        if rng.random() < p.pause_prob * 0.5:  # waiting for the truck to come back
+        pause = rng.random() < p.pause_prob * 0.5 if wait is None else wait
+        if pause:  # waiting for the truck to come back
             self.paused = True
             self.stand(rng.uniform(*p.pause_s), _N if rng.random() < p.neutral_prob else None)
         self.shift(ctx, _F)
@@ -704,7 +799,7 @@ class CycleDriver:
             ground_to=ground_to,
         )
         load_s = p.load_s * ctx.time_factor * (1.1 if ctx.material == "wet" else 1.0)
-        if rng.random() < p.redig_prob:
+        if rng.random() < p.redig_prob if redig is None else redig:
             self.redig = True
             first = rng.uniform(0.45, 0.7)
             self.dig(ctx, duration=load_s * rng.uniform(0.6, 0.8), fill=first)
@@ -717,7 +812,11 @@ class CycleDriver:
         else:
             self.dig(ctx, duration=load_s, fill=1.0)
         self.shift(ctx, _R)
-        lift_now = rng.random() < p.lift_while_reversing
+        lift_now = (
+            rng.random() < p.lift_while_reversing
+            if lift_while_reversing is None
+            else lift_while_reversing
+        )
         self.move(
             ctx,
             -1,
@@ -739,3 +838,89 @@ class CycleDriver:
         self.move(ctx, +1, rng.uniform(4.0, 12.0), p.forward_kmh, next_selector=_R)
         self.shift(ctx, _R)
         self.move(ctx, -1, rng.uniform(3.0, 8.0), p.reverse_kmh, next_selector=_F)
+
+    # --- work that is no Y cycle (cycle variants of domains.py); all of it TRAVEL -------------
+    def level(self, ctx: CycleContext) -> None:
+        """Level the yard: bucket flat on the ground, boom floating, forward and back passes.
+
+        TRAVEL by the phase definitions although the selector is forward and the drive
+        pressure is up (the bucket's edge drags material): no heap, no crowding, bucket
+        pressure near zero. A hard negative for loading.
+        """
+        p, rng, plan = ctx.profile, self.rng, self.plan
+        self.shift(ctx, _F)
+        self.move(
+            ctx,
+            +1,
+            rng.uniform(3.0, 8.0),
+            p.forward_kmh * 0.7,
+            height_to=H_GROUND,
+            lift_mps=0.6,
+            angle_to=rng.uniform(-8.0, 0.0),
+            ground_to=rng.uniform(0.7, 1.0),
+        )
+        passes = int(rng.integers(2, 7))
+        for j in range(passes):
+            direction = +1 if j % 2 == 0 else -1
+            self.shift(ctx, _F if direction > 0 else _R)
+            speeds = speed_profile(
+                rng.uniform(4.0, 12.0),
+                abs(plan.velocity),
+                rng.uniform(3.0, 7.0) * KMH,
+                0.0,
+                p.accel_mps2 * 0.6,
+                p.decel_mps2,
+            )
+            n = len(speeds)
+            # the edge shears the ground: extra resistance as a rolling coefficient, capped so
+            # that drag and rolling together stay within the adhesion limit
+            drag = min(rng.uniform(0.1, 0.3), 0.55 - ctx.rolling_resistance) * (
+                1.0 + 0.15 * np.sin(2 * np.pi * rng.uniform(0.2, 0.6) * np.arange(n) * DT)
+            )
+            ripple = rng.uniform(1.0, 4.0) * np.sin(
+                2 * np.pi * rng.uniform(0.5, 1.5) * np.arange(n) * DT + rng.uniform(0, 6.3)
+            )
+            plan.add(
+                n,
+                velocity=direction * speeds,
+                selector=_F if direction > 0 else _R,
+                height=H_GROUND + 0.02 * np.sin(np.linspace(0, np.pi * rng.uniform(1, 4), n)),
+                ground=plan.ground,
+                angle=plan.angle + rng.normal(0.0, 0.5) * np.linspace(0, 1, n),
+                bucket_dig=-rng.uniform(1.0, 6.0) + ripple,  # edge pressed onto the ground
+                payload=0.0,
+                drag=np.maximum(drag, 0.0),
+            )
+        self.shift(ctx, _R)
+        self.move(
+            ctx,
+            -1,
+            rng.uniform(2.0, 6.0),
+            p.reverse_kmh * 0.7,
+            height_to=H_GROUND + rng.uniform(0.3, 0.6),
+            lift_mps=0.5,
+            angle_to=rng.uniform(5.0, 15.0),
+            next_selector=_F,
+        )
+
+    def idle(self, ctx: CycleContext) -> None:
+        """Standstill 10-60 s: idling in neutral, or held on the brake in gear."""
+        rng = self.rng
+        selector = _N if rng.random() < 0.6 else (self.plan.selector or _F)
+        self.stand(rng.uniform(10.0, 60.0), selector)
+
+    def road_travel(self, ctx: CycleContext) -> None:
+        """Drive 150-600 m at road speed with the bucket carried (rolled back, boom low)."""
+        p, rng = ctx.profile, self.rng
+        self.shift(ctx, _F)
+        self.move(
+            ctx,
+            +1,
+            rng.uniform(150.0, 600.0),
+            max(p.forward_kmh * 1.6, rng.uniform(15.0, 25.0)),
+            height_to=H_GROUND + rng.uniform(0.3, 0.7) * self.plan.params.height_scale,
+            lift_mps=0.4,
+            angle_to=rng.uniform(42.0, 50.0),
+            next_selector=_N if rng.random() < 0.5 else None,
+        )
+        self.stand(rng.uniform(1.0, 5.0))

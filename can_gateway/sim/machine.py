@@ -78,6 +78,11 @@ class MachineParams:
     )  # tilt angle where the load's moment about the pivot changes sign
     bucket_flow_loss_bar: float = 18.0
     bucket_relief_bar: float = 300.0
+    # Digging: the driver's breakout pressure (DriverProfile.breakout_bar, set for this machine)
+    # scales with this machine's bucket cylinder; the push on the cutting edge adds bar per N.
+    dig_pressure_scale: float = 1.0
+    heap_reaction_bar_per_n: float = 6e-4
+    name: str = "classic-10t"  # what reports call this machine (domains.draw_machine names them)
 
     @property
     def max_traction_n(self) -> float:
@@ -87,6 +92,11 @@ class MachineParams:
     def motor_nm_per_bar(self) -> float:
         """Motor torque per bar of pressure difference (ideal)."""
         return self.motor_displacement_m3 * PA_PER_BAR / (2 * np.pi)
+
+    @property
+    def height_scale(self) -> float:
+        """Boom heights (e.g. the truck's rim) relative to the classic 10 t machine's 3.4 m."""
+        return self.boom_max_height_m / 3.4
 
     def boom_ratio(self, height_m: FloatArray) -> FloatArray:
         """Cylinder speed per pivot lifting speed; poorer leverage (more pressure) low down."""

@@ -105,3 +105,60 @@ def measure(physical: FloatArray, rng: np.random.Generator) -> FloatArray:
             column = np.where(np.abs(column) < spec.dead_band, 0.0, column)
         out[:, i] = quantise(column, limits[name])
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class SensorChannel:
+    """One signal's sensor as drawn for one machine (domains.py draws these from a setup).
+
+    reading = quantise(gain * lag(x) + offset + noise) on the sensor's own resolution
+    (`step`, never finer than the DBC's), then on the DBC's; the dead band zeroes a crawl.
+    `hold_per_min` short freezes (hold-last-value, `hold_s` long) model an ECU that
+    stops updating a value for a moment.
+    """
+
+    gain: float = 1.0
+    offset: float = 0.0
+    noise_sd: float = 0.0
+    step: float = 0.0  # sensor resolution in signal units; 0: the DBC's
+    tau_s: float = 0.0
+    dead_band: float = 0.0
+    hold_per_min: float = 0.0
+    hold_s: tuple[float, float] = (0.04, 0.2)
+
+
+def dropout_spans(
+    n: int, per_min: float, span_s: tuple[float, float], rng: np.random.Generator
+) -> list[tuple[int, int]]:
+    """Random [start, stop) sample spans: Poisson count at `per_min`, lengths within `span_s`."""
+    if per_min <= 0 or n < 2:
+        return []
+    count = int(rng.poisson(per_min * n * SAMPLE_PERIOD_S / 60.0))
+    spans = []
+    for _ in range(count):
+        length = max(1, round(rng.uniform(*span_s) / SAMPLE_PERIOD_S))
+        start = int(rng.integers(1, max(2, n - length)))
+        spans.append((start, min(n, start + length)))
+    return spans
+
+
+def measure_channels(
+    physical: FloatArray, channels: dict[str, SensorChannel], rng: np.random.Generator
+) -> FloatArray:
+    """(N, 5) physical signals in INPUT_SIGNALS order -> readings of these drawn sensors."""
+    limits = dbc_limits()
+    out = np.empty_like(physical)
+    for i, name in enumerate(INPUT_SIGNALS):
+        ch = channels[name]
+        column = ch.gain * first_order_lag(physical[:, i], ch.tau_s) + ch.offset
+        if ch.noise_sd > 0:
+            column = column + rng.normal(0.0, ch.noise_sd, len(column))
+        if ch.dead_band > 0:
+            column = np.where(np.abs(column) < ch.dead_band, 0.0, column)
+        if ch.step > limits[name].scale:
+            column = np.round(column / ch.step) * ch.step
+        column = quantise(column, limits[name])
+        for start, stop in dropout_spans(len(column), ch.hold_per_min, ch.hold_s, rng):
+            column[start:stop] = column[start - 1]
+        out[:, i] = column
+    return out
