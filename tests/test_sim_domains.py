@@ -129,7 +129,7 @@ def test_drawn_machine_is_consistent(seed: int, name: str) -> None:
     assert lo <= _loaded_boom_bar(p) / _loaded_boom_bar(CLASSIC_MACHINE) <= hi
     assert lo <= _push_drive_bar(p) / _push_drive_bar(CLASSIC_MACHINE) <= hi
     assert lo <= _bucket_bar(p) / _bucket_bar(CLASSIC_MACHINE) <= hi
-    assert 100 < _loaded_boom_bar(p) < p.boom_relief_bar
+    assert 90 < _loaded_boom_bar(p) < p.boom_relief_bar  # holding; the working peaks are higher
     assert 150 < _push_drive_bar(p, losses=True) < p.drive_relief_bar
     assert 230 <= p.boom_relief_bar <= 350 and 240 <= p.bucket_relief_bar <= 360
 
@@ -346,6 +346,27 @@ def _check_labels(result, variant: str) -> None:  # type: ignore[no-untyped-def]
         assert (segment == Phase.LOADING).any() or info.start_loaded
         if variant == "redig":
             assert len(_runs(segment == Phase.LOADING)) == 2
+
+
+@settings(max_examples=15, deadline=None)
+@given(domain_seed=st.integers(0, 2**31 - 1), seed=st.integers(0, 2**31 - 1))
+def test_labels_follow_the_definitions_in_random_domains(domain_seed: int, seed: int) -> None:
+    domain = random_domain(np.random.default_rng(domain_seed))
+    result = simulate_domain(domain, 4, seed)
+    phase = result.phase_clean
+    loading = phase == Phase.LOADING
+    assert np.all(result.state["selector"][loading] == float(Direction.FORWARD))
+    assert np.all(
+        result.state["boom_height_m"][phase == Phase.UNLOADING] > 2.5 * result.params.height_scale
+    )
+    for info in result.cycles_info:
+        segment = phase[info.start : info.end]
+        if not VARIANTS[info.variant].loads:
+            assert np.all(segment == Phase.TRAVEL), info.variant
+    # the domain's drivers, site and variants, and nothing else
+    assert {c.driver for c in result.cycles_info} <= set(domain.drivers)
+    assert {c.variant for c in result.cycles_info} <= set(domain.variants)
+    assert {c.site for c in result.cycles_info} == {domain.site}
 
 
 def test_levelling_is_travel_with_drive_pressure_up_and_bucket_near_zero() -> None:

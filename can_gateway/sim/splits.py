@@ -45,10 +45,13 @@ class DomainRun:
     cycles: int
     held_out: tuple[tuple[str, str], ...] = ()  # (axis, value) pairs this run holds out
 
-    def simulate(self) -> SimulationResult:
+    def simulate(
+        self, *, label_noise: float = 0.0, t0: float = 1_700_000_000.0
+    ) -> SimulationResult:
+        """`simulate_domain(domain, cycles, seed, label_noise=..., t0=...)`."""
         from can_gateway.sim.simulate import simulate_domain
 
-        return simulate_domain(self.domain, self.cycles, self.seed)
+        return simulate_domain(self.domain, self.cycles, self.seed, label_noise=label_noise, t0=t0)
 
     @property
     def held_out_axes(self) -> tuple[str, ...]:
