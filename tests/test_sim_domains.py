@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from can_gateway.core.signals import INPUT_SIGNALS, Direction, Phase
+from can_gateway.core.signals import INPUT_SIGNALS, SIGNAL_MESSAGE, Direction, Phase
 from can_gateway.sim import (
     ALL_DRIVERS,
     AXES,
@@ -541,3 +541,24 @@ def test_cli_bad_domain_options_are_one_line_errors(
     proc = _cli("--out", str(tmp_path / "e"), "--cycles", "1", *args)
     assert proc.returncode != 0
     assert message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_missing_frames_are_omitted_in_an_integrators_layout_too() -> None:
+    from can_gateway.config import load_settings
+    from can_gateway.mapping import MappedCodec
+    from can_gateway.sim.mapped_log import mapped_frames
+
+    toml = Path(__file__).resolve().parents[1] / "examples" / "integrator" / "gateway.toml"
+    settings = load_settings(toml, environ={})
+    assert settings.mapping is not None
+    codec = MappedCodec(settings.mapping)
+    result = simulate_domain(Domain(sensors="poor", variants=("y",)), 10, 4)
+    missing = {k: int(v.sum()) for k, v in result.missing_frames.items()}
+    assert all(missing.values())
+    counts: dict[int, int] = {}
+    for _, can_id, _ in mapped_frames(result, codec, seed=1):
+        counts[can_id] = counts.get(can_id, 0) + 1
+    n = len(result.t)
+    assert sorted(n - c for c in counts.values()) == sorted(
+        missing[SIGNAL_MESSAGE[rx.inputs[0].canonical]] for rx in codec._rx.values()
+    )

@@ -4,7 +4,7 @@ Issue 14: a model trained on one simulated 10 t machine learns that machine, not
 wheel loaders. This module names every axis along which recordings differ and
 the documented range behind each named value; it draws the concrete parameters
 of one recording from a seed. What belongs here: the tables (MACHINE_CLASSES,
-SENSOR_SETUPS, SITES, VARIANTS, the driver styles live in driver.py), the
+SENSOR_SETUPS, SITE_SPECS, VARIANTS, the driver styles live in driver.py), the
 `Domain` that picks one value (or a set, for drivers and variants) per axis,
 and the draws (`draw_machine`, `draw_sensors`, `draw_site`). The cycle planning
 is driver.py's, the physics machine.py's, the loop simulate.py's
@@ -33,7 +33,6 @@ Axes (AXES maps each to its values):
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
@@ -264,7 +263,7 @@ class SiteSpec:
     description: str
 
 
-SITES: dict[str, SiteSpec] = {
+SITE_SPECS: dict[str, SiteSpec] = {
     s.name: s
     for s in (
         SiteSpec("paved", (0.01, 0.02), 0.2, (8.0, 20.0), (35.0, 75.0), "concrete or asphalt yard"),
@@ -287,9 +286,9 @@ class SiteDraw:
 
 
 def draw_site(site: str, rng: np.random.Generator) -> SiteDraw:
-    if site not in SITES:
-        raise ValueError(f"unknown site {site!r}; known: {', '.join(SITES)}")
-    s = SITES[site]
+    if site not in SITE_SPECS:
+        raise ValueError(f"unknown site {site!r}; known: {', '.join(SITE_SPECS)}")
+    s = SITE_SPECS[site]
     return SiteDraw(
         site=site,
         rolling_resistance=float(rng.uniform(*s.rolling)),
@@ -327,7 +326,7 @@ VARIANTS: dict[str, Variant] = {
 AXES: dict[str, tuple[str, ...]] = {
     "machine_class": tuple(MACHINE_CLASSES),
     "sensors": tuple(SENSOR_SETUPS),
-    "site": tuple(SITES),
+    "site": tuple(SITE_SPECS),
     "drivers": ALL_DRIVERS,
     "variants": tuple(VARIANTS),
 }
@@ -433,11 +432,3 @@ def random_domain(
         drivers=tuple(str(d) for d in drivers),
         variants=tuple(others),
     )
-
-
-def machine_json(params: MachineParams) -> dict[str, Any]:
-    return asdict(params)
-
-
-def dumps(obj: Mapping[str, Any]) -> str:
-    return json.dumps(obj, indent=2, sort_keys=True)

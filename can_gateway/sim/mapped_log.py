@@ -6,6 +6,8 @@ integrator's scaling. Every mapped message is sent once per 50 Hz sample,
 `offsets_ms` after the sample instant with 0.3 ms gaussian jitter; messages
 that give another input its sign (CCVS1's speed takes it from the
 transmission) are sent first, so a speed never waits a cycle for its sign.
+A domain's missing frames (`SimulationResult.missing_frames`) are omitted as in
+`buslog`, for the mapped messages whose first input the missing message carries.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from can_gateway.core.signals import INPUT_SIGNALS
+from can_gateway.core.signals import INPUT_SIGNALS, SIGNAL_MESSAGE
 from can_gateway.sim.buslog import JITTER_SD_S
 
 if TYPE_CHECKING:
@@ -59,9 +61,19 @@ def mapped_frames(
     }
     ids = {name: codec.frame_id(name, (source_address or {}).get(name)) for name in order}
     counter = counters if counters is not None else dict.fromkeys(order, 0)
+    # a domain's missing frames: a mapped message is missing with the shipped message of its
+    # first input (the ECU that measures it), and its counter does not advance (as buslog)
+    missing = {}
+    for name in order:
+        inputs = codec._rx[name].inputs
+        shipped = SIGNAL_MESSAGE[inputs[0].canonical] if inputs else None
+        missing[name] = result.missing_frames.get(shipped) if shipped else None
     for k in range(n):
         values = {name: columns[name][k] for name in INPUT_SIGNALS}
         for name in order:
+            gap = missing[name]
+            if gap is not None and gap[k]:
+                continue
             data = codec.encode_inputs(name, values, counter.setdefault(name, 0))
             counter[name] = (counter[name] + 1) % 16
             yield float(stamps[name][k]), ids[name], data
