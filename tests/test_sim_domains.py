@@ -127,11 +127,13 @@ def test_drawn_machine_is_consistent(seed: int, name: str) -> None:
     # pressure levels: within the class' spread of the classic machine's, and below relief
     lo, hi = spec.pressure_level * 0.8 - 1e-9, spec.pressure_level * 1.25 + 1e-9
     assert lo <= _loaded_boom_bar(p) / _loaded_boom_bar(CLASSIC_MACHINE) <= hi
-    assert lo <= _push_drive_bar(p) / _push_drive_bar(CLASSIC_MACHINE) <= hi
+    drive_lo, drive_hi = spec.drive_level * 0.85 - 1e-9, spec.drive_level * 1.15 + 1e-9
+    assert drive_lo <= _push_drive_bar(p) / _push_drive_bar(CLASSIC_MACHINE) <= drive_hi
     assert lo <= _bucket_bar(p) / _bucket_bar(CLASSIC_MACHINE) <= hi
     assert 90 < _loaded_boom_bar(p) < p.boom_relief_bar  # holding; the working peaks are higher
     assert 150 < _push_drive_bar(p, losses=True) < p.drive_relief_bar
     assert 230 <= p.boom_relief_bar <= 350 and 240 <= p.bucket_relief_bar <= 360
+    assert 430 <= p.drive_relief_bar <= 480
 
 
 def test_bigger_machines_have_bigger_cylinders_and_wheels() -> None:

@@ -15,11 +15,13 @@ Axes (AXES maps each to its values):
 - machine_class: compact 5-8 t, medium 9-14 t (the classic 10 t machine is
   one), large 15-25 t. A machine's payload is 36-44 % of its operating mass,
   its bucket holds that at 1.55-1.75 t/m^3; boom, bucket and wheels grow with
-  the linear size (mass^(1/3)); cylinder areas follow from the loads and a
-  pressure level drawn per machine (class nominal x 0.8-1.25 for boom, bucket
-  and drive separately), so bigger machines have bigger cylinders and the
-  working pressures stay within ~100-350 bar but differ by up to +-25 % between
-  machines of a class; relief pressures sit above the working levels.
+  the linear size (mass^(1/3)); cylinder areas, motor displacement and gear
+  ratio follow from the loads and a pressure level drawn per machine and
+  circuit (boom and bucket: class nominal 0.9 / 1.0 / 1.08 x 0.8-1.25; drive:
+  0.95 / 1.0 / 1.05 x 0.85-1.15), so bigger machines have bigger cylinders and
+  the pressures differ by up to +-25 % between machines of a class while the
+  working peaks stay plausible (99th percentiles over Y cycles: boom ~145-240,
+  bucket ~180-320, drive ~250-450 bar); relief pressures sit above them.
 - sensors: classic (today's sensors exactly), good, typical, poor: per signal
   gain, offset, noise, resolution, lag, dead band (speed), short hold-last
   freezes and short runs of missing frames per message (SENSOR_SETUPS).
@@ -56,19 +58,22 @@ class MachineClass:
 
     name: str
     mass_t: tuple[float, float]  # operating mass without payload
-    pressure_level: float  # class nominal; each machine draws x 0.8-1.25 per circuit
+    pressure_level: float  # boom and bucket, class nominal; each machine x PRESSURE_SPREAD
+    drive_level: float  # drive circuit, class nominal; each machine x DRIVE_SPREAD
     description: str
 
 
 MACHINE_CLASSES: dict[str, MachineClass] = {
     c.name: c
     for c in (
-        MachineClass("compact", (5.0, 8.0), 0.9, "compact loader, 5-8 t, ~1.2-1.9 m^3"),
-        MachineClass("medium", (9.0, 14.0), 1.0, "medium loader, 9-14 t (the classic 10 t)"),
-        MachineClass("large", (15.0, 25.0), 1.08, "large loader, 15-25 t, ~3.5-6 m^3"),
+        MachineClass("compact", (5.0, 8.0), 0.9, 0.95, "compact loader, 5-8 t, ~1.2-2.1 m^3"),
+        MachineClass("medium", (9.0, 14.0), 1.0, 1.0, "medium loader, 9-14 t (the classic 10 t)"),
+        MachineClass("large", (15.0, 25.0), 1.08, 1.05, "large loader, 15-25 t, ~3.5-6.5 m^3"),
     )
 }
-PRESSURE_SPREAD = (0.8, 1.25)  # per machine and circuit, times the class nominal
+PRESSURE_SPREAD = (0.8, 1.25)  # boom and bucket, per machine and circuit, times the class nominal
+# The drive circuit spreads less: the classic machine's pushes already reach ~330 bar of 450.
+DRIVE_SPREAD = (0.85, 1.15)
 PAYLOAD_SHARE = (0.36, 0.44)  # payload / operating mass (the classic: 0.4)
 RATED_DENSITY = (1550.0, 1750.0)  # kg/m^3 the bucket is sized for
 
@@ -85,9 +90,10 @@ def draw_machine(machine_class: str, rng: np.random.Generator) -> MachineParams:
     payload = mass * float(rng.uniform(*PAYLOAD_SHARE))
     bucket_mass = mass * 0.08 * float(rng.uniform(0.9, 1.1))
     boom_share = mass * 0.05 * float(rng.uniform(0.9, 1.1))
-    boom_level, bucket_level, drive_level = (
-        c.pressure_level * float(np.exp(rng.uniform(*np.log(PRESSURE_SPREAD)))) for _ in range(3)
+    boom_level, bucket_level = (
+        c.pressure_level * float(np.exp(rng.uniform(*np.log(PRESSURE_SPREAD)))) for _ in range(2)
     )
+    drive_level = c.drive_level * float(np.exp(rng.uniform(*np.log(DRIVE_SPREAD))))
     # Boom: area for this machine's lifted load at `boom_level` x the classic pressures.
     lifted = boom_share + bucket_mass + payload
     boom_area = _CLASSIC.boom_area_m2 * (lifted / _CLASSIC_LIFTED_KG) / boom_level
@@ -120,7 +126,7 @@ def draw_machine(machine_class: str, rng: np.random.Generator) -> MachineParams:
         wheel_radius_m=wheel_radius,
         drive_ratio=drive_ratio,
         motor_displacement_m3=motor_displacement,
-        drive_relief_bar=float(np.clip(450.0 * max(drive_level, 0.95), 420.0, 495.0)),
+        drive_relief_bar=float(np.clip(450.0 * max(drive_level, 0.95), 430.0, 480.0)),
         adhesion=adhesion,
         boom_area_m2=boom_area,
         boom_share_kg=boom_share,
