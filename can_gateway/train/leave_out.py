@@ -1,0 +1,365 @@
+"""The leave-domains-out study (issue 14) and the default model trained on the randomised simulator.
+
+What belongs here: the experiment's plan (which axis values are held out, how
+many domains, runs and cycles), running it (simulate, train with
+train/study.py, score in domain and out of domain, raw and supervised), and
+writing its report (`reports/domains.json`, `reports/domains.md`) and model
+checkpoint. The split itself is sim/splits.py's `leave_out_split`, which
+refuses any split that would put a held-out value into training.
+
+Stages, each its own model so the report says what each one saw:
+
+1. `study`: trained on the training domains only (every held-out value kept
+   out); scored on in-domain runs (the training domains, fresh seeds) and on
+   out-of-domain runs (each with at least one held-out value).
+2. `ship` (optional, `--ship`): the study model fine-tuned on runs drawn from
+   every axis value; scored on fresh runs from every value (in domain for it).
+   The study's out-of-domain figures are then the estimate for a machine it
+   has not seen; the card says so.
+
+    python -m can_gateway.train.leave_out --out reports --runs-dir runs/domains [--ship]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from can_gateway.train.study import (
+    NamedRecording,
+    StudyModel,
+    pooled,
+    score_recording,
+    torch_predictor,
+    train_on,
+)
+
+HELD_OUT: dict[str, tuple[str, ...]] = {
+    "machine_class": ("large",),
+    "sensors": ("poor",),
+    "site": ("soft",),
+    "drivers": ("hesitant",),
+    "variants": ("levelling",),
+}
+
+
+@dataclass(frozen=True)
+class Plan:
+    held_out: dict[str, tuple[str, ...]] = field(default_factory=lambda: dict(HELD_OUT))
+    n_train: int = 28  # training domains (the last `n_val` of them validate)
+    n_val: int = 4
+    n_test: int = 15  # out-of-domain runs
+    n_in_domain: int = 10  # in-domain test runs
+    cycles: int = 20  # work units per run
+    seed: int = 1
+    arch: str = "crdnn_2bilstm"
+    window: int = 25
+    epochs: int = 10
+    patience: int = 3
+    lr: float = 1e-3
+    train_stride: int = 2
+    ship_runs: int = 16  # --ship: runs from every axis value to fine-tune on
+    ship_epochs: int = 4
+    ship_lr: float = 3e-4
+    ship_test_runs: int = 10
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _recordings(runs: Sequence[Any], tag: str) -> list[NamedRecording]:
+    from can_gateway.train.dataset import Recording
+
+    out = []
+    for i, run in enumerate(runs):
+        sim = run.simulate()
+        domain = run.domain.to_json() | {
+            "seed": run.seed,
+            "held_out": [list(p) for p in getattr(run, "held_out", ())],
+        }
+        out.append(NamedRecording(f"{tag}{i:02d}", Recording.from_simulation(sim), domain))
+    return out
+
+
+def _score(model: StudyModel, group: Sequence[NamedRecording]) -> dict[str, Any]:
+    predict = torch_predictor(model.model)
+    rows = []
+    for r in group:
+        m = score_recording(predict, model.spec, r.recording)
+        rows.append({"name": r.name, "domain": r.domain, **m})
+    return {"pooled": pooled(rows), "runs": rows}
+
+
+def _by_axis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Out-of-domain figures per held-out axis (runs that hold out exactly that axis)."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        axes = sorted({a for a, _ in row["domain"]["held_out"]})
+        key = axes[0] if len(axes) == 1 else "all held out together"
+        groups.setdefault(key, []).append(row)
+    return {k: pooled(v) for k, v in sorted(groups.items())}
+
+
+def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, Any]:
+    from can_gateway.sim.splits import leave_out_split
+    from can_gateway.train.export import save_checkpoint
+    from can_gateway.train.models import ModelConfig
+
+    started = time.perf_counter()
+    split = leave_out_split(
+        plan.held_out,
+        n_train=plan.n_train,
+        n_test=plan.n_test,
+        cycles=plan.cycles,
+        seed=plan.seed,
+    )
+    train_all = _recordings(split.train, "train")
+    train, val = train_all[: -plan.n_val], train_all[-plan.n_val :]
+    in_domain = _recordings(split.in_domain[: plan.n_in_domain], "in")
+    out_domain = _recordings(split.test, "ood")
+    simulated_s = time.perf_counter() - started
+    _log(
+        progress,
+        f"simulated {len(train_all) + len(in_domain) + len(out_domain)} runs in {simulated_s:.0f} s",
+    )
+    model = train_on(
+        train,
+        val,
+        arch=plan.arch,
+        window=plan.window,
+        lr=plan.lr,
+        max_epochs=plan.epochs,
+        patience=plan.patience,
+        train_stride=plan.train_stride,
+        progress=progress,
+    )
+    _log(
+        progress, f"study model: {len(model.result.history)} epochs, best {model.result.best_epoch}"
+    )
+    scores = {"in_domain": _score(model, in_domain), "out_of_domain": _score(model, out_domain)}
+    scores["out_of_domain_by_axis"] = _by_axis(scores["out_of_domain"]["runs"])
+    description = {
+        "source": "can_gateway.sim.simulate_domain (domain-randomised wheel-loader simulator, 50 Hz)",
+        "plan": plan.to_dict(),
+        "held_out": {k: list(v) for k, v in plan.held_out.items()},
+        **model.description,
+    }
+    training = model.result.record(description)
+    metrics = {k: v["pooled"] for k, v in scores.items() if "pooled" in v}
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = save_checkpoint(
+        runs_dir / "study.ckpt",
+        model.model,
+        ModelConfig(arch=plan.arch, window=plan.window),
+        model.spec,
+        training,
+        metrics,
+    )
+    result: dict[str, Any] = {
+        "plan": plan.to_dict(),
+        "study": {
+            "checkpoint": str(ckpt),
+            "epochs_run": len(model.result.history),
+            "best_epoch": model.result.best_epoch,
+            "cpu_seconds": round(model.result.cpu_seconds, 1),
+            "seconds": round(model.result.seconds, 1),
+            "history": model.result.history,
+            "train_runs": [r.domain for r in train],
+            "validation_runs": [r.domain for r in val],
+            **scores,
+        },
+        "wall_s": round(time.perf_counter() - started, 1),
+    }
+    result["_model"] = model
+    result["_train"] = train_all
+    return result
+
+
+def run_ship(
+    plan: Plan, study: dict[str, Any], runs_dir: Path, progress: bool = True
+) -> dict[str, Any]:
+    """Fine-tune the study model on runs from every axis value; score on fresh such runs."""
+    from can_gateway.sim.domains import random_domain
+    from can_gateway.sim.splits import DomainRun
+    from can_gateway.train.export import save_checkpoint
+    from can_gateway.train.models import ModelConfig
+
+    rng = np.random.default_rng(np.random.SeedSequence([plan.seed, 0x5417]))
+    used = {int(r.domain["seed"]) for r in study["_train"]}
+    seeds: list[int] = []
+    while len(seeds) < plan.ship_runs + plan.ship_test_runs:
+        s = int(rng.integers(0, 2**31 - 1))
+        if s not in used and s not in seeds:
+            seeds.append(s)
+    runs = [DomainRun(random_domain(rng), s, plan.cycles) for s in seeds]
+    extra = _recordings(runs[: plan.ship_runs], "all")
+    test = _recordings(runs[plan.ship_runs :], "alltest")
+    base: StudyModel = study["_model"]
+    train_all: list[NamedRecording] = study["_train"]
+    train = train_all[: -plan.n_val] + extra[:-2]
+    val = train_all[-plan.n_val :] + extra[-2:]
+    model = train_on(
+        train,
+        val,
+        arch=plan.arch,
+        window=plan.window,
+        lr=plan.ship_lr,
+        max_epochs=plan.ship_epochs,
+        patience=plan.patience,
+        train_stride=plan.train_stride,
+        init_state=base.model.state_dict(),
+        progress=progress,
+    )
+    scores = {"every_value": _score(model, test)}
+    description = {
+        "source": "can_gateway.sim.simulate_domain (domain-randomised wheel-loader simulator, 50 Hz)",
+        "plan": plan.to_dict(),
+        "stage": "study model fine-tuned on runs from every axis value",
+        **model.description,
+    }
+    training = model.result.record(description)
+    metrics = {
+        "every_value": scores["every_value"]["pooled"],
+        "study_in_domain": study["study"]["in_domain"]["pooled"],
+        "study_out_of_domain": study["study"]["out_of_domain"]["pooled"],
+    }
+    ckpt = save_checkpoint(
+        runs_dir / "ship.ckpt",
+        model.model,
+        ModelConfig(arch=plan.arch, window=plan.window),
+        model.spec,
+        training,
+        metrics,
+    )
+    return {
+        "checkpoint": str(ckpt),
+        "epochs_run": len(model.result.history),
+        "best_epoch": model.result.best_epoch,
+        "cpu_seconds": round(model.result.cpu_seconds, 1),
+        "history": model.result.history,
+        **scores,
+    }
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.2f} %"
+
+
+def write_report(out: Path, result: dict[str, Any]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    public = {k: v for k, v in result.items() if not k.startswith("_")}
+    (out / "domains.json").write_text(json.dumps(public, indent=1, default=str) + "\n")
+    plan = result["plan"]
+    study = result["study"]
+    lines = [
+        "# Leave-domains-out study (issue 14)",
+        "",
+        f"Model `{plan['arch']}` window {plan['window']}, trained on {plan['n_train'] - plan['n_val']} "
+        f"simulated domains ({plan['cycles']} work units each), validated on {plan['n_val']} more, "
+        f"{study['epochs_run']} epochs (best {study['best_epoch']}), {study['cpu_seconds']:.0f} CPU s.",
+        "Held out of training (never drawn for a training or validation run; sim/splits.py checks it): "
+        + "; ".join(f"{axis} {', '.join(v)}" for axis, v in plan["held_out"].items())
+        + ".",
+        "Out-of-domain runs hold out one axis each, then all axes together; in-domain runs are the "
+        "training domains with fresh seeds. Scored here from the simulated arrays with the "
+        "phase supervisor (`can_gateway/train/study.py`); the same runs replayed as bus logs "
+        "through `can-gateway evaluate` are in the README's model card.",
+        "",
+        "| test set | runs | samples | raw accuracy | supervised | supervised >= raw (every run) | unknown | loading<->unloading (raw samples / supervised sequences) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+
+    def row(name: str, p: dict[str, Any]) -> str:
+        return (
+            f"| {name} | {p['recordings']} | {p['samples']} | {_pct(p['raw_accuracy'])} | "
+            f"{_pct(p['accuracy'])} | {'yes' if p['supervised_not_worse'] else 'no'} | "
+            f"{_pct(p['unknown_share'])} | {p['raw_loading_unloading']} / {p['direct_loading_unloading']} |"
+        )
+
+    lines.append(row("in domain", study["in_domain"]["pooled"]))
+    lines.append(row("out of domain (all)", study["out_of_domain"]["pooled"]))
+    for axis, p in study["out_of_domain_by_axis"].items():
+        lines.append(row(f"out of domain: {axis}", p))
+    if "ship" in result:
+        ship = result["ship"]
+        lines += [
+            "",
+            f"Shipped model: the study model fine-tuned {ship['epochs_run']} epochs (best "
+            f"{ship['best_epoch']}) on {plan['ship_runs']} more runs drawn from every axis value "
+            "(the held-out values included), scored on fresh runs of every value:",
+            "",
+            "| test set | runs | samples | raw accuracy | supervised | supervised >= raw (every run) | unknown | loading<->unloading (raw samples / supervised sequences) |",
+            "|---|---|---|---|---|---|---|---|",
+            row("every value (in domain for it)", ship["every_value"]["pooled"]),
+        ]
+    lines += [
+        "",
+        "Per run (out of domain):",
+        "",
+        "| run | domain | held out | raw | supervised |",
+        "|---|---|---|---|---|",
+    ]
+    for r in study["out_of_domain"]["runs"]:
+        held = ", ".join(f"{a}={v}" for a, v in r["domain"]["held_out"])
+        d = r["domain"]
+        name = f"{d['machine_class']}/{d['sensors']}/{d['site']}/{'+'.join(d['drivers'])}/{'+'.join(d['variants'])}"
+        lines.append(
+            f"| {r['name']} | {name} | {held} | {_pct(r['raw_accuracy'])} | {_pct(r['accuracy'])} |"
+        )
+    (out / "domains.md").write_text("\n".join(lines) + "\n")
+
+
+def _log(progress: bool, message: str) -> None:
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m can_gateway.train.leave_out", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--out", type=Path, default=Path("reports"))
+    parser.add_argument("--runs-dir", type=Path, default=Path("runs/domains"))
+    parser.add_argument("--ship", action="store_true", help="also fine-tune the model to ship")
+    parser.add_argument("--epochs", type=int, default=Plan.epochs)
+    parser.add_argument("--arch", default=Plan.arch)
+    parser.add_argument("--n-train", type=int, default=Plan.n_train)
+    parser.add_argument("--cycles", type=int, default=Plan.cycles)
+    parser.add_argument(
+        "--smoke", action="store_true", help="tiny plan for CI (minutes -> seconds)"
+    )
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    plan = Plan(epochs=args.epochs, arch=args.arch, n_train=args.n_train, cycles=args.cycles)
+    if args.smoke:
+        plan = Plan(
+            n_train=4,
+            n_val=1,
+            n_test=3,
+            n_in_domain=2,
+            cycles=2,
+            epochs=1,
+            arch=args.arch,
+            ship_runs=3,
+            ship_epochs=1,
+            ship_test_runs=1,
+        )
+    result = run_study(plan, args.runs_dir, progress=not args.quiet)
+    write_report(args.out, result)
+    if args.ship:
+        result["ship"] = run_ship(plan, result, args.runs_dir, progress=not args.quiet)
+        write_report(args.out, result)
+    _log(not args.quiet, f"wrote {args.out / 'domains.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
