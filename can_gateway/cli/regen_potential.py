@@ -493,7 +493,7 @@ def _command_regen(
 def _replay(pipeline: Any, frames: list[Any], batch: int) -> tuple[Any, Any, Any]:
     import numpy as np
 
-    from can_gateway.cli.replay import replay_frames
+    from can_gateway.replay import replay_frames
     from can_gateway.core.signals import Phase
 
     ts: list[float] = []

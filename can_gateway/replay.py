@@ -1,0 +1,137 @@
+"""Replay: a bus log's frames through a Pipeline on the log's clock (a library feature).
+
+What belongs here: feeding recorded frames through the TickDriver, with or
+without pacing, and the decisions-JSONL line. Used by `replay`, `evaluate`,
+`label` (through log_samples), the bench and the tests; cli/replay.py only
+parses arguments and prints (it re-exports these names for older imports).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+# Windows scored per model call when replaying as fast as possible; the decisions are
+# those of one call per tick (the pipeline's two-stage tick), only cheaper.
+REPLAY_BATCH = 256
+# GIL switch interval while a scorer thread runs beside the replay: the scorer wants the
+# GIL back for a moment after each batch, and at Python's default (5 ms) it waits up to
+# that long while this thread prepares ticks. 0.5 ms: 5 % faster replay, same decisions.
+OVERLAP_SWITCH_INTERVAL_S = 0.0005
+
+
+@dataclass
+class ReplayStats:
+    decisions: int = 0
+    commands: int = 0
+    first_t: float | None = None
+    last_t: float | None = None
+    wall_s: float = 0.0
+    events: list[Any] = field(default_factory=list)
+
+    @property
+    def log_s(self) -> float:
+        if self.first_t is None or self.last_t is None:
+            return 0.0
+        return self.last_t - self.first_t
+
+
+def decision_line(d: dict[str, Any]) -> str:
+    """One decisions-JSONL line (DESIGN.md contract), formatted without json.dumps on the hot path."""
+    raw = d["raw_phase"]
+    fault = d["fault"]
+    return (
+        f'{{"t": {d["t"]:.6f}, "phase": "{d["phase"]}", "raw_phase": {"null" if raw is None else chr(34) + raw + chr(34)}, '
+        f'"confidence": {d["confidence"]:.4f}, "regen": {"true" if d["regen"] else "false"}, '
+        f'"fault": {"null" if fault is None else json.dumps(fault)}, '
+        f'"recovered_kj": {d.get("recovered_kj", 0.0):.2f}}}\n'
+    )
+
+
+def replay_frames(
+    pipeline: Any,
+    frames: Iterable[Any],
+    *,
+    on_decision: Callable[[dict[str, Any]], None] | None = None,
+    on_command: Callable[[float, int, bytes], None] | None = None,
+    realtime: bool = False,
+    start_t: float | None = None,
+    end_t: float | None = None,
+    batch: int = 1,
+    overlap: bool = False,
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+) -> ReplayStats:
+    """Feed frames (t, can_id, data, is_extended, is_remote, is_error) through a TickDriver.
+
+    `start_t` anchors the tick grid before the first frame and `end_t` ticks on
+    after the last one, to reproduce a live run that ticked before its first
+    frame and after its last.
+    """
+    from can_gateway.pipeline import TickDriver
+
+    driver = TickDriver(pipeline, batch=batch, overlap=overlap)
+    if start_t is not None:
+        driver.start(start_t)
+    switch_interval = sys.getswitchinterval()
+    if overlap:
+        sys.setswitchinterval(min(switch_interval, OVERLAP_SWITCH_INTERVAL_S))
+    try:
+        return _replay(
+            driver, pipeline, frames, on_decision, on_command, realtime, end_t, sleep, clock
+        )
+    finally:
+        sys.setswitchinterval(switch_interval)
+
+
+def _replay(
+    driver: Any,
+    pipeline: Any,
+    frames: Iterable[Any],
+    on_decision: Callable[[dict[str, Any]], None] | None,
+    on_command: Callable[[float, int, bytes], None] | None,
+    realtime: bool,
+    end_t: float | None,
+    sleep: Callable[[float], None],
+    clock: Callable[[], float],
+) -> ReplayStats:
+    stats = ReplayStats()
+    wall0 = clock()
+    log0: float | None = None
+
+    def emit(results: list[Any]) -> None:
+        for r in results:
+            stats.decisions += 1
+            if on_decision is not None:
+                on_decision(r.decision)
+            if r.command is not None:
+                stats.commands += 1
+                if on_command is not None:
+                    on_command(
+                        round(r.decision["t"] + pipeline.period, 6), r.command[0], r.command[1]
+                    )
+
+    for t, can_id, data, is_extended, is_remote, is_error in frames:
+        if stats.first_t is None:
+            stats.first_t = t
+            log0 = t
+        if realtime and log0 is not None:
+            ahead = (t - log0) - (clock() - wall0)
+            if ahead > 0:
+                sleep(ahead)
+        results = driver.frame(
+            t, can_id, data, is_extended=is_extended, is_remote=is_remote, is_error=is_error
+        )
+        if results:
+            emit(results)
+        stats.last_t = t
+    if end_t is not None:
+        emit(driver.advance(end_t))
+    emit(driver.finish())
+    stats.wall_s = clock() - wall0
+    stats.events = pipeline.drain_events()
+    return stats
