@@ -57,9 +57,9 @@ def read_log_samples(log: str | Path, settings: Settings | None = None) -> LogSa
     """Decode `log` through the gateway's input path; LogSamplesError on an unreadable log."""
     from can_gateway.adapters.codec import Codec
     from can_gateway.adapters.logfile import LogFormatError, read_frames
-    from can_gateway.replay import replay_frames
     from can_gateway.core.features import FeatureSpec, Normaliser
     from can_gateway.pipeline import Pipeline
+    from can_gateway.replay import replay_frames
 
     path = Path(log)
     if not path.is_file():

@@ -33,8 +33,8 @@ def simulated_log(path: Path, machine_s: float, seed: int = 4242) -> tuple[Path,
 def replay_once(log: Path, model: str | Path | None = None) -> tuple[float, int]:
     """(wall seconds, decisions) of one `can-gateway replay LOG --out /dev/null`, model loaded."""
     from can_gateway.adapters.logfile import read_frames
-    from can_gateway.replay import REPLAY_BATCH, decision_line, replay_frames
     from can_gateway.config import Settings
+    from can_gateway.replay import REPLAY_BATCH, decision_line, replay_frames
     from can_gateway.runtime import build_pipeline
 
     pipeline = build_pipeline(Settings(), model)  # model load is start-up, measured apart

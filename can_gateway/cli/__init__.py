@@ -36,7 +36,16 @@ COMMANDS: dict[str, tuple[str, str, str | None]] = {
         "train",
     ),
     "export": ("can_gateway.cli.export", "export a trained model to ONNX and TorchScript", "train"),
-    "evaluate": ("can_gateway.cli.evaluate", "score a simulate output with an ONNX model", None),
+    "evaluate": (
+        "can_gateway.cli.evaluate",
+        "score a model on a log with labels (or a simulate output)",
+        None,
+    ),
+    "label": (
+        "can_gateway.cli.label",
+        "rule-based phase labels for a recorded log (labels CSV)",
+        None,
+    ),
     "bench": ("can_gateway.cli.bench", "benchmarks: simulation, replay, latency", None),
     "plot-decisions": (
         "can_gateway.cli.plot_decisions",

@@ -1,8 +1,18 @@
-"""`can-gateway evaluate`: score a `simulate` output (DIR/truth.csv) with an ONNX model.
+"""`can-gateway evaluate`: score a model on a recorded log with labels, or on a simulate output.
 
-onnxruntime only (no torch): features through the shared module, windows
-labelled like training (the window's last sample, or the look-ahead's), and,
-when the phase supervisor is available, the same metrics after it.
+Two forms, both onnxruntime only (no torch):
+
+- `--log LOG --labels CSV [--config F]`: the real pipeline over the log (what
+  `replay` runs; can_gateway.evaluation), each decision scored against the
+  label of its sample: DESIGN.md's keys `accuracy`, `raw_accuracy`,
+  `confusion`, `direct_loading_unloading`, `ood_share`, and per-class
+  precision/recall, boundary delays, sample counts. A simulate DIR has
+  DIR/bus.log and DIR/truth.csv, which is a labels file.
+- `--data DIR` (the older form, kept as it was): DIR/truth.csv's signals as
+  windows, labelled like training (the window's last sample, or the
+  look-ahead's), and the same metrics after the phase supervisor.
+
+Argument parsing and printing here; the scoring is in can_gateway.evaluation.
 """
 
 from __future__ import annotations
@@ -17,12 +27,20 @@ from typing import Any
 
 import numpy as np
 
-HELP = "score a simulate output (DIR/truth.csv) with an ONNX model; metrics as JSON"
+HELP = (
+    "score a model on a recorded log against a labels CSV (--log, --labels), "
+    "or on a simulate output (--data DIR)"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--log", type=Path, help="bus log (any format replay reads)")
     parser.add_argument(
-        "--data", type=Path, required=True, help="directory written by 'can-gateway simulate'"
+        "--labels", type=Path, help="labels CSV for --log (t,phase rows or start,end,phase)"
+    )
+    parser.add_argument("--config", type=Path, help="settings TOML for --log (same file as `run`)")
+    parser.add_argument(
+        "--data", type=Path, help="directory written by 'can-gateway simulate' (older form)"
     )
     parser.add_argument(
         "--model", default=None, help="NAME, NAME.onnx or path (default: the shipped default model)"
@@ -103,6 +121,107 @@ def supervised_metrics(
 
 
 def run(args: argparse.Namespace) -> int:
+    from can_gateway.cli import CliError
+
+    if args.log is not None or args.labels is not None:
+        if args.data is not None:
+            raise CliError("give either --log and --labels, or --data, not both")
+        if args.log is None or args.labels is None:
+            raise CliError("--log and --labels go together")
+        return run_log(args)
+    if args.data is None:
+        raise CliError("nothing to evaluate: give --log LOG --labels CSV, or --data DIR")
+    if args.config is not None:
+        raise CliError("--config applies to --log (the --data form reads truth.csv's signals)")
+    return run_data(args)
+
+
+def run_log(args: argparse.Namespace) -> int:
+    """--log LOG --labels CSV: the pipeline's decisions scored against the labels."""
+    from can_gateway.cli import CliError
+    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.evaluation import EvaluationError, replay_decisions, score
+    from can_gateway.labels import LabelsError, read_labels
+    from can_gateway.runtime import StartupError
+
+    try:
+        settings = load_settings(args.config)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        labels = read_labels(args.labels)
+    except LabelsError as exc:
+        raise CliError(str(exc)) from None
+    if not args.log.is_file():
+        raise CliError(f"{args.log}: no such log file")
+    try:
+        decisions = replay_decisions(args.log, settings, args.model)
+    except StartupError as exc:
+        raise CliError(str(exc)) from None
+    except EvaluationError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        labels.check_within(float(decisions.t[0]), float(decisions.t[-1]), str(args.log))
+    except LabelsError as exc:
+        raise CliError(str(exc)) from None
+    result = score(decisions, labels)
+    if result["samples"]["labelled"] == 0:
+        raise CliError(
+            f"{args.labels}: no decision of {args.log} falls on a label (rows at other instants?)"
+        )
+    result = {
+        **result,
+        "log": str(args.log),
+        "labels": str(args.labels),
+        "model": str(args.model) if args.model else "default",
+    }
+    if args.json:
+        json.dump(_finite(result), sys.stdout)
+        print()
+    else:
+        print_log_report(result, sys.stdout)
+    return 0
+
+
+def print_log_report(result: dict[str, Any], stream: Any) -> None:
+    from can_gateway.evaluation import PREDICTED_NAMES
+
+    s = result["samples"]
+    print(
+        f"{result['log']} against {result['labels']} (model {result['model']}): "
+        f"{s['labelled']} of {s['decisions']} decisions labelled ({s['unlabelled']} without a "
+        "label, left out)",
+        file=stream,
+    )
+    print(
+        f"accuracy {100 * result['accuracy']:.2f} % after the supervisor (unknown counts as "
+        f"wrong), raw model {100 * result['raw_accuracy']:.2f} %",
+        file=stream,
+    )
+    print(
+        f"loading<->unloading in the output: {result['direct_loading_unloading']}, "
+        f"out_of_distribution: {100 * result['ood_share']:.2f} % of decisions",
+        file=stream,
+    )
+    print("confusion (rows truth, columns " + "/".join(PREDICTED_NAMES) + "):", file=stream)
+    for name, row in zip(("travel", "loading", "unloading"), result["confusion"], strict=True):
+        p, r = result["precision"][name], result["recall"][name]
+        pr = f"precision {100 * p:.1f} %" if p is not None else "precision -"
+        rc = f"recall {100 * r:.1f} %" if r is not None else "recall -"
+        print(f"  {name:<10}" + "".join(f"{v:>9}" for v in row) + f"   {pr}, {rc}", file=stream)
+    for kind, d in result["boundary_delay_s"].items():
+        if d["matched"]:
+            print(
+                f"boundary {kind}: {d['matched']} of {d['count']} found, delay median "
+                f"{d['median']:+.2f} s, p95 {d['p95']:+.2f} s",
+                file=stream,
+            )
+        else:
+            print(f"boundary {kind}: none of {d['count']} found", file=stream)
+
+
+def run_data(args: argparse.Namespace) -> int:
+    """--data DIR: the older form, windows of DIR/truth.csv's signals."""
     from can_gateway.adapters.scorer import OnnxScorer, ScorerError, predict_batched
     from can_gateway.cli import CliError
     from can_gateway.core.features import physical_to_inputs, prepare, window_labels

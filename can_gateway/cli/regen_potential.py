@@ -493,8 +493,8 @@ def _command_regen(
 def _replay(pipeline: Any, frames: list[Any], batch: int) -> tuple[Any, Any, Any]:
     import numpy as np
 
-    from can_gateway.replay import replay_frames
     from can_gateway.core.signals import Phase
+    from can_gateway.replay import replay_frames
 
     ts: list[float] = []
     regen: list[bool] = []

@@ -1,0 +1,103 @@
+"""`can-gateway label LOG --out labels.csv`: rule-based phase labels for a recorded log.
+
+Argument parsing and printing only: the log becomes the gateway's 50 Hz
+samples through can_gateway.log_samples (the same input path as `replay`),
+the rules are can_gateway.core.labeller, the file is can_gateway.labels'
+contract. No model, no torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import IO
+
+HELP = (
+    "label a recorded bus log with the rule-based labeller (offline, looks ahead): "
+    "writes a labels CSV for evaluate, adapt and plot-decisions"
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "log", type=Path, help="bus log: candump -L .log or any format python-can reads"
+    )
+    parser.add_argument("--out", type=Path, required=True, help="labels CSV to write")
+    parser.add_argument(
+        "--config", type=Path, help="settings TOML (DBC, signal mapping), as for `run`"
+    )
+    parser.add_argument(
+        "--form",
+        choices=("segments", "rows"),
+        default="segments",
+        help="segments: start,end,phase (default); rows: t,phase, one per sample",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no summary")
+
+
+def run(args: argparse.Namespace) -> int:
+    from can_gateway.cli import CliError
+    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.core.labeller import label_samples
+    from can_gateway.labels import write_labels
+    from can_gateway.log_samples import LogSamplesError, read_log_samples
+
+    try:
+        settings = load_settings(args.config)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        samples = read_log_samples(args.log, settings)
+    except LogSamplesError as exc:
+        raise CliError(str(exc)) from None
+    except OSError as exc:
+        raise CliError(f"{args.log}: cannot read the log: {exc.strerror or exc}") from None
+    if len(samples) == 0 or not samples.valid.any():
+        raise CliError(
+            f"{args.log}: {samples.frames} frames but no valid sample of the machine's signals "
+            "(another bus, or a DBC / signal mapping that needs --config?)"
+        )
+    labelled = label_samples(samples.signals, samples.valid)
+    try:
+        rows = write_labels(args.out, samples.t, labelled.phase, form=args.form)
+    except OSError as exc:
+        raise CliError(f"cannot write {args.out}: {exc.strerror or exc}") from None
+    if not args.quiet:
+        print_summary(args, samples.t, labelled.phase, labelled.invalid, rows, sys.stdout)
+    return 0
+
+
+def print_summary(
+    args: argparse.Namespace,
+    t: object,
+    phase: object,
+    invalid: int,
+    rows: int,
+    stream: IO[str],
+) -> None:
+    import numpy as np
+
+    from can_gateway.core.signals import CLASS_NAMES, SAMPLE_PERIOD_S
+
+    ph = np.asarray(phase)
+    n = max(len(ph), 1)
+    loading_starts = int(np.sum((ph[1:] == 1) & (ph[:-1] != 1)) + (ph[:1] == 1).sum())
+    unloading_starts = int(np.sum((ph[1:] == 2) & (ph[:-1] != 2)) + (ph[:1] == 2).sum())
+    print(
+        f"{args.log}: {len(ph)} samples ({len(ph) * SAMPLE_PERIOD_S:.1f} s); "
+        f"{unloading_starts} cycles (dumps) found, {loading_starts} loading intervals "
+        "(a re-dig makes two)",
+        file=stream,
+    )
+    parts = []
+    for k, name in enumerate(CLASS_NAMES):
+        count = int(np.sum(ph == k))
+        parts.append(f"{name} {count * SAMPLE_PERIOD_S:.1f} s ({100 * count / n:.1f} %)")
+    print("time per phase: " + ", ".join(parts), file=stream)
+    if invalid:
+        print(
+            f"{invalid} samples ({invalid * SAMPLE_PERIOD_S:.1f} s) left as travel: inputs invalid",
+            file=stream,
+        )
+    print(f"wrote {args.out} ({rows} {args.form})", file=stream)
