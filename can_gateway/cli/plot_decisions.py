@@ -26,6 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--truth", type=Path, help="simulator truth.csv: true phases and the signals"
     )
     parser.add_argument(
+        "--labels",
+        type=Path,
+        help="labels CSV (e.g. from `can-gateway label`): drawn as its own strip",
+    )
+    parser.add_argument(
         "--log", type=Path, help="bus log to take the signals from (when there is no truth.csv)"
     )
     parser.add_argument(
@@ -94,6 +99,14 @@ def run(args: argparse.Namespace) -> int:
     from can_gateway.core.signals import INPUT_SIGNALS, INPUT_UNITS
 
     decisions = _read_decisions(args.decisions)
+    labels = None
+    if args.labels:
+        from can_gateway.labels import LabelsError, read_labels
+
+        try:
+            labels = read_labels(args.labels)
+        except LabelsError as exc:
+            raise CliError(str(exc)) from None
     t0 = decisions[0]["t"]
     lo = args.start if args.start is not None else 0.0
     hi = lo + args.seconds if args.seconds is not None else float("inf")
@@ -162,6 +175,15 @@ def run(args: argparse.Namespace) -> int:
     y += 1
     strip(y, ts_shown, [d["raw_phase"] for d in shown], "model (raw)")
     y += 1
+    if labels is not None:
+        from can_gateway.core.signals import CLASS_NAMES
+
+        for start, end, k in zip(labels.start, labels.end, labels.phase, strict=True):
+            a, b = max(start - t0, lo), min(end - t0, hi)
+            if b > a:
+                ax.broken_barh([(a, b - a)], (y, 0.8), color=PHASE_COLOURS[CLASS_NAMES[k]])
+        rows_drawn.append((y + 0.4, "labels"))
+        y += 1
     if truth_t:
         sel = [(t, p) for t, p in zip(truth_t, truth_phase, strict=True) if lo <= t - t0 <= hi]
         if sel:
