@@ -308,12 +308,18 @@ def _future_min(v: FloatArray, k: int) -> FloatArray:
     return -_future_max(-v, k)
 
 
+def _past_min(v: FloatArray, k: int) -> FloatArray:
+    """min(v[i-k .. i]) for each i."""
+    return _future_min(v[::-1], k)[::-1]
+
+
 def _push_starts(
     x: FloatArray, scale: RecordingScale, cfg: LabellerConfig
 ) -> tuple[IntArray, npt.NDArray[np.bool_]]:
     """First sample of each push into the heap, and whether the boom was unloaded then.
 
-    A push: selector forward, speed at most walking pace and not rising, drive
+    A push: selector forward, speed at most walking pace and neither rising in
+    the next `speed_up_s` nor risen in the last (starting off is no push), drive
     pressure at least `push_share` of the recording's push level for
     `push_hold_s`. Its first sample is where the drive pressure's rise to it
     began: walking back from the push while the (smoothed) pressure falls, then
@@ -330,7 +336,11 @@ def _push_starts(
     forward_held = _future_min(forward.astype(np.float64), hold) > 0.5
     walking = speed <= cfg.walking_share * scale.cruise_kmh
     ahead = _samples(cfg.speed_up_s)
-    not_speeding_up = _future_max(speed, ahead) <= speed + cfg.speed_up_share * scale.cruise_kmh
+    margin = cfg.speed_up_share * scale.cruise_kmh
+    # neither speeding up from here nor at the end of speeding up (a hard start's last second)
+    not_speeding_up = (_future_max(speed, ahead) <= speed + margin) & (
+        speed <= _past_min(speed, ahead) + margin
+    )
     push = held & forward_held & walking & not_speeding_up
     onsets = np.flatnonzero(push & ~np.concatenate([[False], push[:-1]]))
     starts: list[int] = []
