@@ -266,11 +266,15 @@ def test_evaluate_bad_input_is_one_line_and_non_zero(recording, labelled, tmp_pa
             f.write(f"{float(r['start']) + 86400:.6f},{float(r['end']) + 86400:.6f},{r['phase']}\n")
     bad_phase = tmp_path / "bad.csv"
     bad_phase.write_text("t,phase\n1700000000.0,digging\n")
+    config = tmp_path / "gateway.toml"  # the settings reach the pipeline: its model is read
+    config.write_text(f'[model]\npath = "{tmp_path / "elsewhere.onnx"}"\n')
     cases = [
         (["--log", str(log), "--labels", str(other)], "outside the log"),
         (["--log", str(tmp_path / "none.log"), "--labels", str(segments)], "no such log file"),
         (["--log", str(log), "--labels", str(tmp_path / "none.csv")], "no such labels file"),
         (["--log", str(log), "--labels", str(bad_phase)], "unknown phase"),
+        (["--log", str(log), "--labels", str(segments), "--config", str(config)], "elsewhere"),
+        (["--log", str(log), "--labels", str(segments), "--config", str(tmp_path)], "config"),
         (["--log", str(log)], "go together"),
         (["--log", str(log), "--labels", str(segments), "--data", str(tmp_path)], "not both"),
         ([], "nothing to evaluate"),
@@ -299,3 +303,24 @@ def test_label_and_evaluate_import_no_torch(recording, labelled, tmp_path) -> No
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.split()[-3:] == ["0", "0", "False"]
+
+
+# -- plot-decisions --labels ------------------------------------------------------------------
+
+
+@needs_model
+def test_plot_decisions_draws_the_labels_strip(recording, labelled, tmp_path, capsys) -> None:
+    pytest.importorskip("matplotlib")
+    _, log = recording
+    segments, _ = labelled
+    decisions = tmp_path / "decisions.jsonl"
+    assert _run(capsys, "replay", str(log), "--out", str(decisions), "--quiet")[0] == 0
+    plain, with_labels = tmp_path / "plain.png", tmp_path / "labels.png"
+    args = ["plot-decisions", str(decisions), "--seconds", "60"]
+    assert _run(capsys, *args, "--out", str(plain))[0] == 0
+    assert _run(capsys, *args, "--labels", str(segments), "--out", str(with_labels))[0] == 0
+    assert with_labels.stat().st_size > 0 and with_labels.read_bytes() != plain.read_bytes()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("start,end,phase\n1,0,travel\n")
+    code, _, err = _run(capsys, *args, "--labels", str(bad), "--out", str(tmp_path / "x.png"))
+    assert code == 2 and "not after its start" in err and len(err.strip().splitlines()) == 1
