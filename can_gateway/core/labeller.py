@@ -140,7 +140,7 @@ class LabellerConfig:
     driver/site/material mix): 99.76 % of samples agree with its clean truth there.
     Measured, not tuned, on held-out recordings (simulate(40, 4242), (40, 7), single
     drivers, pressures scaled 0.6x / 1.5x, paved / soft sites, wet material, 50 m
-    runs, a 6 t and a 16 t machine): 99.2-99.9 %. Most of what is left are
+    runs, a 6 t and a 16 t machine): 99.3-99.9 %. Most of what is left are
     boundaries a sample or three off.
     """
 
