@@ -13,6 +13,9 @@ import sys
 from pathlib import Path
 from typing import IO
 
+import numpy as np
+import numpy.typing as npt
+
 HELP = (
     "label a recorded bus log with the rule-based labeller (offline, looks ahead): "
     "writes a labels CSV for evaluate, adapt and plot-decisions"
@@ -64,20 +67,18 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CliError(f"cannot write {args.out}: {exc.strerror or exc}") from None
     if not args.quiet:
-        print_summary(args, samples.t, labelled.phase, labelled.invalid, rows, sys.stdout)
+        print_summary(args, labelled.phase, labelled.invalid, rows, sys.stdout)
     return 0
 
 
 def print_summary(
     args: argparse.Namespace,
-    t: object,
-    phase: object,
+    phase: npt.NDArray[np.int64],
     invalid: int,
     rows: int,
     stream: IO[str],
 ) -> None:
-    import numpy as np
-
+    """Cycles found (dumps), time per phase, samples left as travel because invalid."""
     from can_gateway.core.signals import CLASS_NAMES, SAMPLE_PERIOD_S
 
     ph = np.asarray(phase)
