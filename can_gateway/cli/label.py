@@ -11,10 +11,11 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
-import numpy as np
-import numpy.typing as npt
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 HELP = (
     "label a recorded bus log with the rule-based labeller (offline, looks ahead): "
@@ -79,6 +80,8 @@ def print_summary(
     stream: IO[str],
 ) -> None:
     """Cycles found (dumps), time per phase, samples left as travel because invalid."""
+    import numpy as np
+
     from can_gateway.core.signals import CLASS_NAMES, SAMPLE_PERIOD_S
 
     ph = np.asarray(phase)
