@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from can_gateway.core.signals import SAMPLE_PERIOD_S, Phase
 from can_gateway.core.supervisor import (
     MODE_TRANSITIONS,
+    STATE_PHASE,
     Event,
     FaultCode,
+    HiddenState,
     Mode,
     PhaseSupervisor,
     SupervisedPhase,
@@ -40,6 +44,12 @@ def phases(out: list[SupervisedPhase]) -> list[Phase]:
     return [o.phase for o in out]
 
 
+def known_runs(out: list[SupervisedPhase]) -> list[Phase]:
+    """The known phases output, UNKNOWN removed, one entry per run."""
+    seq = [o.phase for o in out if o.phase != X]
+    return [p for i, p in enumerate(seq) if i == 0 or p != seq[i - 1]]
+
+
 def settled(phase: Phase = T, seconds: float = 2.0) -> tuple[PhaseSupervisor, float]:
     """A supervisor that has been in `phase` for `seconds`; returns it and the next sample time."""
     sup = PhaseSupervisor()
@@ -56,104 +66,140 @@ def test_starts_unknown_starting_and_waits_for_a_window() -> None:
         assert (d.phase, d.raw_phase, d.fault, d.confidence) == (X, X, FaultCode.STARTING, 0.0)
         assert d.fault_value == 6
     out = run(sup, [L] * 6, t0=10 * DT)
-    # The first confident window is entered after the debounce, i.e. boundary_delay_samples late.
-    delay = sup.config.boundary_delay_samples
-    assert delay == 3
-    assert phases(out) == [X] * delay + [L] * (6 - delay)
-    assert out[delay].changed and out[delay].fault is None and out[delay].fault_value == 0
-    assert out[delay].confidence == pytest.approx(0.9)
+    # No fault to recover from: the first confident window decides, with the decoder's belief.
+    assert phases(out) == [L] * 6
+    assert out[0].changed and out[0].fault is None and out[0].fault_value == 0
+    assert 0.5 <= out[0].confidence < out[-1].confidence <= 1.0
     assert all(o.raw_phase == L for o in out)
 
 
-@pytest.mark.parametrize("flicker_len", [1, 2, 3])
 @pytest.mark.parametrize("flicker_phase", [L, U])
-def test_isolated_flicker_is_removed(flicker_len: int, flicker_phase: Phase) -> None:
-    sup, t0 = settled(T)
-    labels = [flicker_phase] * flicker_len + [T] * 20 + [flicker_phase] * flicker_len + [T] * 5
-    out = run(sup, labels, t0=t0)
+@pytest.mark.parametrize("before", [T, L, U])
+def test_single_sample_flicker_is_removed(flicker_phase: Phase, before: Phase) -> None:
+    sup, t0 = settled(before)
+    travel = run(sup, [T] * 200, t0=t0)
+    assert travel[-1].phase == T
+    labels = [flicker_phase] + [T] * 20 + [flicker_phase] + [T] * 5
+    out = run(sup, labels, t0=t0 + 200 * DT)
     assert phases(out) == [T] * len(labels)
     assert not any(o.changed for o in out)
     assert [o.raw_phase for o in out] == labels  # raw output still shows the flicker
 
 
-def test_flicker_at_a_boundary_does_not_add_extra_switches() -> None:
-    # Paper Fig. 7: the model hesitates at a boundary (T L T L L L ...).
+@pytest.mark.parametrize("length", [1, 2, 3, 4, 5])
+def test_unsure_flicker_of_a_few_samples_is_removed(length: int) -> None:
+    # A model that hesitates (0.6 on the wrong phase) for up to 5 samples does not switch.
     sup, t0 = settled(T)
-    labels = [L, T, L, L, T, L, L, L, L, L, L, L] + [L] * 50
-    out = run(sup, labels, t0=t0)
-    switches = [i for i, o in enumerate(out) if o.changed]
-    assert len(switches) == 1 and out[switches[0]].phase == L
-    # Accepted on the 4th consecutive loading sample (indices 5..8).
-    assert switches[0] == 5 + sup.config.boundary_delay_samples
+    out = run(sup, [L] * length + [T] * 10 + [U] * length + [T] * 10, t0=t0, confidence=0.6)
+    assert phases(out) == [T] * len(out)
 
 
-@pytest.mark.parametrize("debounce", [1, 2, 4, 6])
-def test_genuine_change_accepted_within_documented_delay(debounce: int) -> None:
-    cfg = SupervisorConfig(debounce_samples=debounce)
-    sup = PhaseSupervisor(cfg)
-    labels = [T] * 100 + [L] * 100 + [T] * 100 + [U] * 100 + [T] * 100
-    out = run(sup, labels)
-    delay = cfg.boundary_delay_samples
-    assert delay == debounce - 1
-    expected = [X] * delay + [T] * (100 - delay)
-    for phase in (L, T, U, T):
-        expected += [expected[-1]] * delay + [phase] * (100 - delay)
-    assert phases(out) == expected
+@pytest.mark.parametrize(("confidence", "entry_delay"), [(0.8, 2), (0.9, 1), (0.99, 0)])
+def test_clean_boundaries_switch_within_the_documented_delay(
+    confidence: float, entry_delay: int
+) -> None:
+    # Header: entering a work phase costs 1 sample at 0.9 (2 at 0.8), leaving one 0.
+    sup = PhaseSupervisor()
+    order = [T, L, T, U, T, L]
+    labels = [ph for ph in order for _ in range(100)]
+    out = run(sup, labels, confidence=confidence)
+    for k in range(1, len(order)):
+        start = 100 * k
+        switch = next(i for i in range(start, start + 20) if out[i].phase == order[k])
+        if order[k] == T:
+            assert switch == start, (order[k - 1], order[k])
+        else:
+            assert switch - start <= entry_delay, (order[k - 1], order[k])
+        assert all(o.phase == order[k] for o in out[switch : start + 100])
+    assert known_runs(out) == order
 
 
-def test_switch_waits_for_minimum_dwell() -> None:
-    sup, t0 = settled(T)
-    cfg = sup.config
-    # Enter loading, then the model says travel after only 0.2 s: held until loading's dwell.
-    out = run(sup, [L] * 4 + [L] * 10 + [T] * 60, t0=t0)
-    entered = next(i for i, o in enumerate(out) if o.phase == L)
-    left = next(i for i, o in enumerate(out) if i > entered and o.phase != L)
-    assert out[left].phase == T
-    dwell = out[left].t - out[entered].t
-    assert dwell >= cfg.min_dwell_loading_s
-    assert dwell < cfg.min_dwell_loading_s + DT + 1e-9  # and not longer than needed
-    # While held, travel is what the model says, loading is unsupported: flagged, not hidden.
-    assert out[left - 1].fault == FaultCode.LOW_CONFIDENCE
+def test_loading_to_unloading_jump_passes_through_travel() -> None:
+    sup, t0 = settled(L)
+    out = run(sup, [U] * 100, t0=t0)
+    assert known_runs(out) == [T, U]
+    # The model's jump is taken as soon as the grammar allows: travel for a sample or two,
+    # flagged as unsure (the decoder believes unloading), then unloading.
+    detour = [o for o in out if o.phase == T]
+    assert out[0].phase == T and 1 <= len(detour) <= 2
+    assert all(
+        o.fault == FaultCode.LOW_CONFIDENCE and o.confidence < sup.config.min_confidence
+        for o in detour
+    )
+    assert all(o.phase == U and o.fault is None for o in out[len(detour) :])
+    # And back: unloading -> loading goes through travel too.
+    out = run(sup, [L] * 100, t0=t0 + 100 * DT)
+    assert known_runs(out) == [T, L]
 
 
-def test_loading_to_unloading_never_switches_directly() -> None:
+@pytest.mark.parametrize("fault_samples", [1, 3, 20, 200])
+@pytest.mark.parametrize(
+    "fault", [FaultCode.INPUT_TIMEOUT, FaultCode.MODEL_FAULT, FaultCode.OUT_OF_DISTRIBUTION]
+)
+def test_grammar_holds_across_a_short_unknown_span(fault_samples: int, fault: FaultCode) -> None:
+    sup, t0 = settled(L)
+    t = t0
+    for _ in range(fault_samples):
+        if fault == FaultCode.MODEL_FAULT:
+            d = sup.step(t, np.array([np.nan, 0.5, 0.5]), True)
+        else:
+            d = sup.step(t, probs(U), False, input_fault=fault)
+        assert (d.phase, d.fault) == (X, fault)
+        t += DT
+    out = run(sup, [U] * 50, t0=t)
+    assert sup.config.forget_after_samples > fault_samples
+    # Known phases after the span: never unloading right after loading; the first
+    # known sample is the travel the grammar requires, flagged as unsure.
+    assert known_runs(out) == [T, U]
+    first = next(o for o in out if o.phase != X)
+    assert first.phase == T and first.fault == FaultCode.LOW_CONFIDENCE
+
+
+def test_a_long_unknown_span_forgets_the_last_phase() -> None:
     sup, t0 = settled(L)
     cfg = sup.config
-    out = run(sup, [U] * 200, t0=t0)
-    seq = [L, *phases(out)]
-    assert all({a, b} != {L, U} for a, b in zip(seq, seq[1:], strict=False))
-    # Loading is held (flagged LOW_CONFIDENCE) for less than hold_low_confidence_s, then UNKNOWN.
-    held = [o for o in out if o.phase == L]
-    assert all(o.fault == FaultCode.LOW_CONFIDENCE for o in held)
-    assert len(held) == round(cfg.hold_low_confidence_s / DT)
-    first_unknown = len(held)
-    assert out[first_unknown].phase == X and out[first_unknown].fault == FaultCode.LOW_CONFIDENCE
-    # Then re-entered as unloading after a fresh debounce.
-    entered = next(i for i, o in enumerate(out) if o.phase == U)
-    assert entered - first_unknown == cfg.debounce_samples
-    assert all(o.phase == U for o in out[entered:])
+    n = cfg.forget_after_samples
+    assert n == round(cfg.forget_after_s / DT)
+    for i in range(n):
+        sup.step(t0 + i * DT, probs(U), False, input_fault=FaultCode.BUS_FAULT)
+    assert sup.last_known_phase == X
+    out = run(sup, [U] * 20, t0=t0 + n * DT)
+    # After recovery, unloading is entered directly: the machine may have done anything.
+    assert phases(out) == [X] * (cfg.recovery_samples - 1) + [U] * (21 - cfg.recovery_samples)
 
 
-def test_loading_travel_unloading_goes_through_travel() -> None:
+def test_reset_forgets_the_last_phase() -> None:
     sup, t0 = settled(L)
-    out = run(sup, [T] * 30 + [U] * 30, t0=t0)
-    assert [p for i, p in enumerate(phases(out)) if i == 0 or p != out[i - 1].phase] == [L, T, U]
+    sup.reset()
+    assert sup.mode == Mode.STARTING and sup.phase == X and sup.last_known_phase == X
+    assert sup.belief == list(sup.config.initial_belief())
+    d = sup.step(0.0, None, True)  # an earlier clock is fine after a reset
+    assert (d.phase, d.fault) == (X, FaultCode.STARTING)
+    out = run(sup, [U] * 5, t0=DT)
+    assert phases(out) == [U] * 5
 
 
-def test_invalid_inputs_give_unknown_at_once_and_recover_after_recovery_samples() -> None:
+@pytest.mark.parametrize("input_fault", [FaultCode.INPUT_INVALID, FaultCode.OUT_OF_DISTRIBUTION])
+def test_invalid_inputs_give_unknown_at_once_and_recover_after_recovery_samples(
+    input_fault: FaultCode,
+) -> None:
     sup, t0 = settled(T)
     cfg = sup.config
-    d = sup.step(t0, probs(T), False)
-    assert (d.phase, d.fault, d.changed, d.confidence) == (X, FaultCode.INPUT_INVALID, True, 0.0)
+    d = sup.step(t0, probs(T), False, input_fault=input_fault)
+    assert (d.phase, d.fault, d.changed, d.confidence) == (X, input_fault, True, 0.0)
     d = sup.step(t0 + DT, probs(T), False, input_fault=FaultCode.INPUT_TIMEOUT)
     assert (d.phase, d.fault) == (X, FaultCode.INPUT_TIMEOUT)
     d = sup.step(t0 + 2 * DT, probs(T), False, input_fault=FaultCode.BUS_FAULT)
     assert (d.phase, d.fault) == (X, FaultCode.BUS_FAULT)
-    out = run(sup, [T] * 20, t0=t0 + 3 * DT)
+    d = sup.step(t0 + 3 * DT, probs(T), False, input_fault=input_fault)
+    assert (d.phase, d.fault) == (X, input_fault)
+    d = sup.step(t0 + 4 * DT, probs(T), False, input_fault=FaultCode.STARTING)  # not an input fault
+    assert (d.phase, d.fault) == (X, FaultCode.INPUT_INVALID)
+    out = run(sup, [T] * 20, t0=t0 + 5 * DT)
     back = next(i for i, o in enumerate(out) if o.phase != X)
     # The last fault's code stays visible until recovery.
-    assert all(o.fault == FaultCode.BUS_FAULT for o in out[:back])
-    assert back + 1 == max(cfg.recovery_samples, cfg.debounce_samples)
+    assert all(o.fault == FaultCode.INPUT_INVALID for o in out[:back])
+    assert back + 1 == cfg.recovery_samples
     assert out[back].phase == T and out[back].fault is None
 
 
@@ -213,36 +259,22 @@ def test_window_refill_after_a_fault_keeps_the_fault_code() -> None:
 
 
 def test_low_confidence_holds_the_phase_for_a_bounded_time() -> None:
-    sup, t0 = settled(L)
-    cfg = sup.config
+    cfg = SupervisorConfig(min_confidence=0.99)
+    sup = PhaseSupervisor(cfg)
+    out = run(sup, [T] * 100)
+    assert out[-1].phase == T and out[-1].fault is None and out[-1].confidence >= 0.99
+    t0 = 100 * DT
     n_hold = round(cfg.hold_low_confidence_s / DT)
-    unsure = np.array([0.34, 0.33, 0.33])  # loading at 0.33 < exit_confidence, nothing confident
+    unsure = np.array([0.4, 0.35, 0.25])  # travel still the arg-max, the others close
     out = [sup.step(t0 + i * DT, unsure, True) for i in range(n_hold + 5)]
-    assert all(o.phase == L and o.fault == FaultCode.LOW_CONFIDENCE for o in out[:n_hold])
-    assert all(o.confidence == pytest.approx(0.33) for o in out[:n_hold])
-    assert all(o.phase == X and o.fault == FaultCode.LOW_CONFIDENCE for o in out[n_hold:])
-    assert all(o.confidence == 0.0 for o in out[n_hold:])
-    assert all(o.raw_phase == T for o in out)
-    # Unsure again but recovered within the hold: the phase stays and the hold restarts.
-    sup, t0 = settled(L)
-    t = t0
-    for _ in range(3):
-        for _ in range(n_hold - 1):
-            assert sup.step(t, unsure, True).phase == L
-            t += DT
-        d = sup.step(t, probs(L), True)
-        t += DT
-        assert (d.phase, d.fault, d.changed) == (L, None, False)
-
-
-def test_confidence_hysteresis() -> None:
-    sup, t0 = settled(T)
-    # Travel sagging to 0.45 (between exit 0.4 and enter 0.6) with loading the arg-max at 0.5:
-    # travel stays, no fault, and loading below enter_confidence is no candidate.
-    p = np.array([0.45, 0.5, 0.05])
-    out = [sup.step(t0 + i * DT, p, True) for i in range(100)]
-    assert all(o.phase == T and o.fault is None and o.raw_phase == L for o in out)
-    assert all(o.confidence == pytest.approx(0.45) for o in out)
+    held = [o for o in out if o.phase == T]
+    assert 0 < len(held) <= n_hold
+    assert all(o.fault == FaultCode.LOW_CONFIDENCE and o.confidence < 0.99 for o in held[1:])
+    assert out[-1].phase == X and out[-1].fault == FaultCode.LOW_CONFIDENCE
+    assert out[-1].confidence == 0.0
+    # Confident again: back to travel without a fault.
+    out = run(sup, [T] * 50, t0=t0 + (n_hold + 5) * DT)
+    assert out[-1].phase == T and out[-1].fault is None
 
 
 def test_time_going_backwards_is_a_fault_not_a_crash() -> None:
@@ -259,36 +291,55 @@ def test_time_going_backwards_is_a_fault_not_a_crash() -> None:
 def test_repeated_timestamps_are_accepted() -> None:
     sup = PhaseSupervisor()
     out = [sup.step(1.0, probs(T), True) for _ in range(6)]
-    assert phases(out) == [X] * 3 + [T] * 3
-
-
-def test_reset_goes_back_to_starting() -> None:
-    sup, t0 = settled(U)
-    sup.reset()
-    assert sup.mode == Mode.STARTING and sup.phase == X
-    d = sup.step(0.0, None, True)  # an earlier clock is fine after a reset
-    assert (d.phase, d.fault) == (X, FaultCode.STARTING)
+    assert phases(out) == [T] * 6
 
 
 def test_mode_table_covers_every_reachable_event() -> None:
-    # Each mode reacts to a fault; phase modes to every in-phase event.
+    # Each mode reacts to a fault and to a confident or unsure sample.
     for mode in Mode:
         assert MODE_TRANSITIONS[(mode, Event.FAULT)] == Mode.RECOVERING
+        assert MODE_TRANSITIONS[(mode, Event.CONFIDENT)] == Mode.TRACKING
+        assert (mode, Event.UNSURE) in MODE_TRANSITIONS
     for mode in (Mode.TRACKING, Mode.HOLDING):
-        for event in (Event.CONFIRMED, Event.SUPPORTED, Event.UNSUPPORTED, Event.HOLD_EXPIRED):
-            assert (mode, event) in MODE_TRANSITIONS
+        assert MODE_TRANSITIONS[(mode, Event.HOLD_EXPIRED)] == Mode.SEARCHING
+
+
+def test_transition_matrix_follows_the_y_cycle() -> None:
+    a = SupervisorConfig().transition_matrix()
+    for row in a:
+        assert sum(row) == pytest.approx(1.0) and all(v >= 0.0 for v in row)
+    for i in HiddenState:
+        for j in HiddenState:
+            if {STATE_PHASE[i], STATE_PHASE[j]} == {L, U}:
+                assert a[i][j] == 0.0  # never loading <-> unloading
+    s = HiddenState
+    assert a[s.LOADING][s.EMPTY_TRAVEL] == 0.0  # after loading, the travel is loaded
+    assert a[s.UNLOADING][s.LOADED_TRAVEL] == 0.0
+    assert a[s.EMPTY_TRAVEL][s.UNLOADING] < a[s.LOADED_TRAVEL][s.UNLOADING]
+    assert a[s.LOADED_TRAVEL][s.LOADING] < a[s.EMPTY_TRAVEL][s.LOADING]
+    # Durations with self-loop scale 1: leaving probability = one sample / mean duration.
+    plain = replace(SupervisorConfig(), travel_self_loop_scale=1.0, work_self_loop_scale=1.0)
+    b = plain.transition_matrix()
+    assert 1.0 - b[s.LOADING][s.LOADING] == pytest.approx(DT / plain.mean_loading_s)
+    assert 1.0 - b[s.EMPTY_TRAVEL][s.EMPTY_TRAVEL] == pytest.approx(DT / plain.mean_travel_s)
 
 
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"min_dwell_loading_s": -1.0},
-        {"min_dwell_travel_s": float("nan")},
-        {"debounce_samples": 0},
+        {"mean_loading_s": 0.0},
+        {"mean_travel_s": float("nan")},
+        {"redig_share": 1.5},
+        {"out_of_order_share": -0.1},
+        {"class_prior": (0.5, 0.5)},
+        {"class_prior": (1.0, 0.0, 1.0)},
+        {"evidence_weight": 0.0},
+        {"travel_self_loop_scale": 2.0},
+        {"work_self_loop_scale": float("inf")},
+        {"min_confidence": 1.5},
         {"recovery_samples": 0},
-        {"enter_confidence": 0.3, "exit_confidence": 0.5},
-        {"enter_confidence": 1.5},
         {"hold_low_confidence_s": -0.1},
+        {"forget_after_s": float("nan")},
         {"allowed_transitions": frozenset({(Phase.TRAVEL, Phase.UNKNOWN)})},
         {"allowed_transitions": frozenset({(Phase.TRAVEL, Phase.TRAVEL)})},
     ],
@@ -299,11 +350,17 @@ def test_bad_config_is_one_clear_error(kwargs: dict[str, object]) -> None:
 
 
 def test_custom_transition_table_is_honoured() -> None:
-    # A table that also allows loading -> unloading (not a Y cycle) switches directly.
+    # A table that also allows loading -> unloading (not a Y cycle) may switch directly.
     cfg = SupervisorConfig(
         allowed_transitions=SupervisorConfig().allowed_transitions | {(L, U)},
+        out_of_order_share=0.5,
     )
+    assert cfg.transition_matrix()[HiddenState.LOADING][HiddenState.UNLOADING] > 0.0
     sup = PhaseSupervisor(cfg)
     out = run(sup, [L] * 100 + [U] * 10)
-    assert out[99].phase == L and out[99 + cfg.debounce_samples].phase == U
-    assert all(o.phase in (L, U) for o in out[cfg.debounce_samples :])
+    assert known_runs(out) == [L, U]
+    # A table without travel -> unloading never outputs unloading after travel.
+    cfg = SupervisorConfig(allowed_transitions=frozenset({(T, L), (L, T), (U, T)}))
+    sup = PhaseSupervisor(cfg)
+    out = run(sup, [T] * 50 + [U] * 50)
+    assert phases(out) == [T] * 100

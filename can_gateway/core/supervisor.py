@@ -1,48 +1,72 @@
-"""Phase supervisor: turns per-sample model probabilities into a plausible Y-cycle phase.
+"""Phase supervisor: decodes the model's per-sample probabilities into a Y-cycle phase.
 
-What belongs here: the supervisor's states, its transition tables and the pure
-step function that walks them. Nothing else: no I/O, no clock (time is the `t`
-argument), no knowledge of frames, windows or the model runtime. The pipeline
-calls `PhaseSupervisor.step` once per 50 Hz sample.
+What belongs here: the supervisor's states, its tables (the Y-cycle grammar, the
+decoder's transition probabilities, the modes) and the pure step function that
+walks them. Nothing else: no I/O, no clock (time is the `t` argument), no
+knowledge of frames, windows or the model runtime. The pipeline calls
+`PhaseSupervisor.step` once per 50 Hz sample.
 
-Two tables drive it (h11 style, states are explicit enum values):
+The decoder is an online HMM forward filter over the model's outputs, as in
+hybrid NN/HMM recognisers (lag 0: each decision is about the sample at `t`).
+Hidden states follow the Y cycle, with travel split by what came before it:
 
-- `Y_CYCLE_TRANSITIONS`: which phase may follow which phase directly. In a Y
-  cycle the machine travels between heap and truck, so travel <-> loading and
-  travel <-> unloading are allowed and loading <-> unloading never is. A switch
-  to UNKNOWN is always allowed, and from UNKNOWN any phase may be re-entered.
-- `MODE_TRANSITIONS`: how the supervisor's `Mode` reacts to the `Event` a sample
-  is classified as (fault, no window yet, confirmed candidate, ...).
+    EMPTY_TRAVEL -> LOADING -> LOADED_TRAVEL -> UNLOADING -> EMPTY_TRAVEL
+                       ^-------------'  (re-dig: a short reverse, then loading again)
+
+Self-transitions are sticky, 1 - dt / mean duration of the phase (`mean_*_s`);
+`redig_share` of the exits from loaded travel go back to loading, and
+`out_of_order_share` of the exits from empty travel go to unloading (a second
+dump, a missed loading): small, so that a machine that does something else is
+followed, not locked out. Loading <-> unloading has
+no transition at all. The evidence of a sample is the model's scaled likelihood
+(p(class | x) / `class_prior`) ** `evidence_weight` (< 1 because overlapping
+windows make successive outputs far from independent).
+
+Tables:
+
+- `Y_CYCLE_TRANSITIONS`: which known phase may follow which in the output. The
+  output grammar holds across UNKNOWN: the last known phase is remembered.
+- `MODE_TRANSITIONS`: how the supervisor's `Mode` reacts to the `Event` a
+  sample is classified as (fault, no window yet, confident, unsure, ...).
 
 Rules, in the order `step` applies them:
 
-1. Time going backwards or not finite, inputs invalid, or probabilities that
-   are non-finite, negative, of the wrong shape or not summing to ~1: UNKNOWN
-   at once, with the fault's code (missing probabilities too, except while
-   starting or recovering, when the pipeline's window is still filling: those
-   samples neither count towards recovery nor break it). Leaving UNKNOWN then
-   needs `recovery_samples` consecutive good samples.
-2. A phase other than the current one becomes a candidate only while it is the
-   arg-max with probability >= `enter_confidence`; it is accepted after
-   `debounce_samples` consecutive such samples (removes 1..debounce-1 sample
-   flicker, the paper's Fig. 7), once the current phase has lasted its minimum
-   dwell and only if the table allows the switch; otherwise it waits.
-3. The current phase is supported while its own probability is >=
-   `exit_confidence` (hysteresis: entered at 0.6, kept down to 0.4). Unsupported,
-   it is held (fault LOW_CONFIDENCE, phase kept) for less than
-   `hold_low_confidence_s`, then the output is UNKNOWN (LOW_CONFIDENCE).
+1. Time going backwards or not finite, inputs invalid (the caller's fault:
+   INPUT_INVALID, INPUT_TIMEOUT, BUS_FAULT or OUT_OF_DISTRIBUTION), or
+   probabilities that are non-finite, negative, of the wrong shape or not
+   summing to ~1 (MODEL_FAULT): UNKNOWN at once, with the fault's code.
+   Missing probabilities while starting or recovering are the pipeline's window
+   still filling: UNKNOWN with the current code, neither a fault nor a good
+   sample. Without evidence the belief only moves through the transition table.
+2. A good sample updates the belief (predict through the table, weigh by the
+   evidence, normalise). After a fault, `recovery_samples` consecutive good
+   samples are needed before a known phase is output again (they update the
+   belief meanwhile); at the start, the first good sample may decide.
+3. The output phase is the phase of highest belief among those the grammar
+   allows after the last known output phase (itself, or a neighbour in
+   `allowed_transitions`): a model that jumps loading -> unloading makes the
+   output pass through travel for at least one sample.
+4. Its belief is the decision's `confidence`. Below `min_confidence` the phase
+   is kept with fault LOW_CONFIDENCE for less than `hold_low_confidence_s`,
+   then the output is UNKNOWN (LOW_CONFIDENCE) until the belief is back.
+   A known phase is entered from UNKNOWN only with a confident belief, in it or
+   (flagged LOW_CONFIDENCE) in the phase it must be reached through: after
+   loading and a fault, a confident unloading is output as travel first.
+5. After `forget_after_s` (counted in 50 Hz samples) without evidence -- a long
+   fault -- the belief returns to its initial value and the last known phase is
+   forgotten: the machine may have done anything meanwhile. `reset()` forgets
+   all, as at power-up.
 
-Detection delay: with a clean model output and a previous phase that has
-already lasted its minimum dwell, a boundary is reported `debounce_samples - 1`
-samples late (default 3 samples = 60 ms at 50 Hz): the switch happens on the
-`debounce_samples`-th sample of the new phase. `boundary_delay_samples` says so.
+Detection delay: with the shipped model, a clean boundary is reported a median
+1 sample (20 ms) after the raw arg-max switches; a model confident at 0.9 on
+each sample takes 2 samples to switch travel -> loading (the README has the
+figures per test set). Flicker of 1-2 confident samples does not switch.
 
-Guarantee (the property tests hold the code to it): a non-UNKNOWN phase that
-is followed by another non-UNKNOWN phase has lasted at least its minimum dwell
-(time from the sample that entered it to the sample that left it). Only a
-switch to UNKNOWN can cut a phase short: by a fault (invalid inputs, model
-fault, bad time) always, and by LOW_CONFIDENCE only if `hold_low_confidence_s`
-is shorter than the phase's minimum dwell (not so with the defaults).
+Guarantees (the property tests hold the code to them): the sequence of known
+phases output, UNKNOWN removed, never has loading next to unloading (nor any
+pair outside `allowed_transitions`), unless more than `forget_after_s` without
+evidence, or a `reset()`, lies between them; UNKNOWN whenever inputs are
+invalid, time is bad or the model output is unusable; same inputs, same outputs.
 """
 
 from __future__ import annotations
@@ -54,7 +78,7 @@ from typing import Final, NamedTuple
 
 import numpy as np
 
-from can_gateway.core.signals import Phase
+from can_gateway.core.signals import SAMPLE_PERIOD_S, Phase
 
 
 class FaultCode(IntEnum):
@@ -88,7 +112,30 @@ Y_CYCLE_TRANSITIONS: Final[frozenset[tuple[Phase, Phase]]] = frozenset(
 
 # Faults a caller may report for invalid inputs (the pipeline knows which one it is).
 INPUT_FAULTS: Final = frozenset(
-    {FaultCode.INPUT_INVALID, FaultCode.INPUT_TIMEOUT, FaultCode.BUS_FAULT}
+    {
+        FaultCode.INPUT_INVALID,
+        FaultCode.INPUT_TIMEOUT,
+        FaultCode.BUS_FAULT,
+        FaultCode.OUT_OF_DISTRIBUTION,
+    }
+)
+
+
+class HiddenState(IntEnum):
+    """The decoder's states; travel is split by the work phase before it."""
+
+    EMPTY_TRAVEL = 0  # after unloading (or at the start): the next work phase is loading
+    LOADING = 1
+    LOADED_TRAVEL = 2  # after loading: unloading next, or a re-dig
+    UNLOADING = 3
+
+
+# The output phase of each hidden state.
+STATE_PHASE: Final[tuple[Phase, ...]] = (
+    Phase.TRAVEL,
+    Phase.LOADING,
+    Phase.TRAVEL,
+    Phase.UNLOADING,
 )
 
 
@@ -96,10 +143,10 @@ class Mode(Enum):
     """What the supervisor is doing; the output phase is UNKNOWN in all but TRACKING/HOLDING."""
 
     STARTING = "starting"  # no valid window seen yet
-    TRACKING = "tracking"  # in a phase, the model supports it
-    HOLDING = "holding"  # in a phase, the model does not support it: held for a bounded time
+    TRACKING = "tracking"  # in a phase with a confident belief
+    HOLDING = "holding"  # in a phase, belief below min_confidence: held for a bounded time
     RECOVERING = "recovering"  # after a fault: counting consecutive good samples
-    SEARCHING = "searching"  # UNKNOWN with good inputs: waiting for a confident phase
+    SEARCHING = "searching"  # UNKNOWN with good inputs: waiting for a confident belief
 
     # Members are singletons: identity hashing is correct and skips Enum's Python-level
     # __hash__ on the per-sample table look-ups.
@@ -111,12 +158,11 @@ class Event(Enum):
 
     FAULT = "fault"  # invalid inputs, model fault or bad time
     NO_WINDOW = "no_window"  # no probabilities while starting or recovering (window refilling)
-    CONFIRMED = "confirmed"  # a debounced, allowed candidate: enter it
-    SUPPORTED = "supported"  # the current phase is confident enough
-    UNSUPPORTED = "unsupported"  # the current phase is not, hold not yet expired
-    HOLD_EXPIRED = "hold_expired"  # not supported for hold_low_confidence_s
-    PENDING = "pending"  # good sample in an UNKNOWN mode, nothing to enter yet
-    RECOVERED = "recovered"  # enough good samples after a fault, nothing to enter yet
+    PENDING = "pending"  # a good sample while recovering, fewer than recovery_samples yet
+    CONFIDENT = "confident"  # the output phase's belief >= min_confidence
+    UNSURE = "unsure"  # below it, hold not yet expired (or nothing to hold)
+    DETOUR = "detour"  # the grammar forbids the confident phase: its allowed way there, unsure
+    HOLD_EXPIRED = "hold_expired"  # below it for hold_low_confidence_s
 
     __hash__ = object.__hash__  # as Mode's
 
@@ -125,76 +171,112 @@ class Event(Enum):
 MODE_TRANSITIONS: Final[dict[tuple[Mode, Event], Mode]] = {
     (Mode.STARTING, Event.FAULT): Mode.RECOVERING,
     (Mode.STARTING, Event.NO_WINDOW): Mode.STARTING,
-    (Mode.STARTING, Event.PENDING): Mode.STARTING,
-    (Mode.STARTING, Event.CONFIRMED): Mode.TRACKING,
+    (Mode.STARTING, Event.CONFIDENT): Mode.TRACKING,
+    (Mode.STARTING, Event.UNSURE): Mode.SEARCHING,
+    (Mode.STARTING, Event.DETOUR): Mode.HOLDING,
     (Mode.TRACKING, Event.FAULT): Mode.RECOVERING,
-    (Mode.TRACKING, Event.CONFIRMED): Mode.TRACKING,
-    (Mode.TRACKING, Event.SUPPORTED): Mode.TRACKING,
-    (Mode.TRACKING, Event.UNSUPPORTED): Mode.HOLDING,
-    (Mode.TRACKING, Event.HOLD_EXPIRED): Mode.SEARCHING,
+    (Mode.TRACKING, Event.CONFIDENT): Mode.TRACKING,
+    (Mode.TRACKING, Event.UNSURE): Mode.HOLDING,
+    (Mode.TRACKING, Event.DETOUR): Mode.HOLDING,
+    (Mode.TRACKING, Event.HOLD_EXPIRED): Mode.SEARCHING,  # hold_low_confidence_s == 0
     (Mode.HOLDING, Event.FAULT): Mode.RECOVERING,
-    (Mode.HOLDING, Event.CONFIRMED): Mode.TRACKING,
-    (Mode.HOLDING, Event.SUPPORTED): Mode.TRACKING,
-    (Mode.HOLDING, Event.UNSUPPORTED): Mode.HOLDING,
+    (Mode.HOLDING, Event.CONFIDENT): Mode.TRACKING,
+    (Mode.HOLDING, Event.UNSURE): Mode.HOLDING,
+    (Mode.HOLDING, Event.DETOUR): Mode.HOLDING,
     (Mode.HOLDING, Event.HOLD_EXPIRED): Mode.SEARCHING,
     (Mode.RECOVERING, Event.FAULT): Mode.RECOVERING,
     (Mode.RECOVERING, Event.NO_WINDOW): Mode.RECOVERING,
     (Mode.RECOVERING, Event.PENDING): Mode.RECOVERING,
-    (Mode.RECOVERING, Event.RECOVERED): Mode.SEARCHING,
-    (Mode.RECOVERING, Event.CONFIRMED): Mode.TRACKING,
+    (Mode.RECOVERING, Event.CONFIDENT): Mode.TRACKING,
+    (Mode.RECOVERING, Event.UNSURE): Mode.SEARCHING,
+    (Mode.RECOVERING, Event.DETOUR): Mode.HOLDING,
     (Mode.SEARCHING, Event.FAULT): Mode.RECOVERING,
-    (Mode.SEARCHING, Event.PENDING): Mode.SEARCHING,
-    (Mode.SEARCHING, Event.CONFIRMED): Mode.TRACKING,
+    (Mode.SEARCHING, Event.CONFIDENT): Mode.TRACKING,
+    (Mode.SEARCHING, Event.UNSURE): Mode.SEARCHING,
+    (Mode.SEARCHING, Event.DETOUR): Mode.HOLDING,
 }
 
 _PHASE_MODES: Final = frozenset({Mode.TRACKING, Mode.HOLDING})
+_PROBABILITY_FLOOR: Final = 1e-6  # a model's hard 0 must not make a state impossible for good
 
 
 @dataclass(frozen=True)
 class SupervisorConfig:
     """Tuning of the supervisor.
 
-    Tuned with the shipped CRDNN on two simulated logs (40 cycles seed 7, 30 cycles seed 99):
-    a false phase the model holds for 4+ samples is kept for the whole minimum dwell, so long
-    dwells cost accuracy (0.3/0.8/0.6 s: 98.28 / 96.85 %; these: 98.55 / 97.07 %; raw
-    arg-max 98.91 / 97.33 %). enter_confidence 0.7 would cut the switches beyond the true
-    ones from 42 to 32 on the first log (32 to 30 on the second) at no accuracy cost, but it
-    stalls models whose confidence sits just under it (the tests' hand-set model: 0.69).
-    The shortest simulated phases last 4.5 / 1.7 / 1.5 s (travel / loading / unloading).
+    Tuned with the shipped CRDNNs (crdnn_2bilstm_w25, crdnn_2lstm_w25) on simulator seeds
+    100-104 only (20 cycles each, all five drivers). The mean durations and shares are
+    those of these seeds' labels (travel 13.2 s, loading 3.5 s, unloading 2.8 s; 19 % of
+    the exits from loaded travel are re-digs, none breaks the Y order). The rest was
+    picked on the same seeds for the best supervised accuracy:
+
+    - class_prior flat: the models were trained with class weights 1/4/7, which leave
+      their posteriors close to flat priors; dividing by the true shares (0.81/0.115/
+      0.075) gave 98.05 % against 98.77 % (bilstm, raw 98.63 %).
+    - self-loop scales (Kaldi's): travel 0.5, work phases 0.02. The model's outputs are
+      already smooth over its 25-sample window and its errors are runs of 4-40 samples;
+      sticky work phases only delay true boundaries, while a sticky travel resists false
+      entries into work phases and keeps the memory of loaded vs empty travel. Supervised
+      accuracy bilstm / 2-LSTM (raw 98.63 / 98.51 %): one scale for all 1.0: 98.59 /
+      98.55 %, 0.05: 98.79 / 98.69 %; travel 0.2 work 0.02: 98.84 / 98.76 %; travel 0.5
+      work 0.02: 98.86 / 98.77 %; travel 1.0 work 0.02: 98.82 / 98.71 %. The
+      grammar's travel split is worth 0.08 points (3-state-like shares: 98.71 %).
     """
 
-    min_dwell_travel_s: float = 0.15
-    min_dwell_loading_s: float = 0.4
-    min_dwell_unloading_s: float = 0.3
-    # Consecutive confident samples a new phase needs; costs debounce_samples - 1 samples of delay.
-    debounce_samples: int = 4
-    enter_confidence: float = 0.6
-    exit_confidence: float = 0.4  # the low-confidence threshold of the current phase
+    mean_travel_s: float = 13.0
+    mean_loading_s: float = 3.5
+    mean_unloading_s: float = 2.8
+    redig_share: float = 0.2  # exits from loaded travel back to loading
+    out_of_order_share: float = 0.02  # exits from travel against the Y order
+    # Class frequencies the model's posteriors carry: evidence = (p / prior) ** weight.
+    class_prior: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
+    evidence_weight: float = 1.0
+    # Kaldi's self-loop scale: the stay/leave log probabilities of a state times this
+    # (1: the mean durations as they are; smaller: less sticky), for travel and work phases.
+    travel_self_loop_scale: float = 0.5
+    work_self_loop_scale: float = 0.02
+    min_confidence: float = 0.5
     hold_low_confidence_s: float = 1.0
     recovery_samples: int = 5
+    forget_after_s: float = 10.0
     probability_sum_tolerance: float = 1e-3
     allowed_transitions: frozenset[tuple[Phase, Phase]] = field(
         default_factory=lambda: Y_CYCLE_TRANSITIONS
     )
 
     def __post_init__(self) -> None:
-        for name in ("min_dwell_travel_s", "min_dwell_loading_s", "min_dwell_unloading_s"):
-            _require(_finite_at_least(getattr(self, name), 0.0), f"{name} must be >= 0")
+        for name in ("mean_travel_s", "mean_loading_s", "mean_unloading_s"):
+            _require(
+                _finite_at_least(getattr(self, name), SAMPLE_PERIOD_S),
+                f"{name} must be >= one sample ({SAMPLE_PERIOD_S} s)",
+            )
+        for name in ("redig_share", "out_of_order_share"):
+            value = getattr(self, name)
+            _require(_finite(value) and 0.0 <= value <= 1.0, f"{name} must be in [0, 1]")
         _require(
-            isinstance(self.debounce_samples, int) and self.debounce_samples >= 1,
-            "debounce_samples must be an integer >= 1",
+            len(self.class_prior) == len(KNOWN_PHASES)
+            and all(_finite(p) and p > 0.0 for p in self.class_prior),
+            "class_prior must be three positive numbers",
         )
+        _require(
+            _finite(self.evidence_weight) and 0.0 < self.evidence_weight <= 1.0,
+            "evidence_weight must be in (0, 1]",
+        )
+        _require(
+            _finite(self.min_confidence) and 0.0 <= self.min_confidence <= 1.0,
+            "min_confidence must be in [0, 1]",
+        )
+        for name in ("travel_self_loop_scale", "work_self_loop_scale"):
+            value = getattr(self, name)
+            _require(_finite(value) and 0.0 < value <= 1.0, f"{name} must be in (0, 1]")
         _require(
             isinstance(self.recovery_samples, int) and self.recovery_samples >= 1,
             "recovery_samples must be an integer >= 1",
         )
         _require(
-            0.0 <= self.exit_confidence <= self.enter_confidence <= 1.0,
-            "need 0 <= exit_confidence <= enter_confidence <= 1",
-        )
-        _require(
             _finite_at_least(self.hold_low_confidence_s, 0.0), "hold_low_confidence_s must be >= 0"
         )
+        _require(_finite_at_least(self.forget_after_s, 0.0), "forget_after_s must be >= 0")
         _require(
             _finite_at_least(self.probability_sum_tolerance, 0.0),
             "probability_sum_tolerance must be >= 0",
@@ -205,25 +287,68 @@ class SupervisorConfig:
                 f"allowed_transitions: {pair!r} is not a pair of two different known phases",
             )
 
-    def min_dwell_s(self, phase: Phase) -> float:
-        if phase == Phase.TRAVEL:
-            return self.min_dwell_travel_s
-        if phase == Phase.LOADING:
-            return self.min_dwell_loading_s
-        if phase == Phase.UNLOADING:
-            return self.min_dwell_unloading_s
-        return 0.0
-
     def allows(self, from_phase: Phase, to_phase: Phase) -> bool:
-        """May the output go from `from_phase` to `to_phase` from one sample to the next?"""
+        """May a known phase `to_phase` follow `from_phase` (UNKNOWN between them ignored)?"""
         if from_phase == to_phase or Phase.UNKNOWN in (from_phase, to_phase):
             return True
         return (from_phase, to_phase) in self.allowed_transitions
 
     @property
-    def boundary_delay_samples(self) -> int:
-        """Samples a clean phase boundary is reported late (after the old phase's dwell)."""
-        return self.debounce_samples - 1
+    def forget_after_samples(self) -> int:
+        """Samples without evidence after which the belief and the last phase are forgotten."""
+        return max(1, math.ceil(self.forget_after_s / SAMPLE_PERIOD_S - 1e-9))
+
+    def transition_matrix(self) -> tuple[tuple[float, ...], ...]:
+        """a[i][j] = P(hidden state j at the next sample | state i now), rows sum to 1."""
+        stay = {
+            HiddenState.EMPTY_TRAVEL: self.mean_travel_s,
+            HiddenState.LOADING: self.mean_loading_s,
+            HiddenState.LOADED_TRAVEL: self.mean_travel_s,
+            HiddenState.UNLOADING: self.mean_unloading_s,
+        }
+        redig, odd = self.redig_share, self.out_of_order_share
+        s = HiddenState
+        # Unnormalised shares of each state's exits; a share the table forbids is dropped.
+        exits: dict[HiddenState, dict[HiddenState, float]] = {
+            s.EMPTY_TRAVEL: {s.LOADING: 1.0 - odd, s.UNLOADING: odd},
+            s.LOADING: {s.LOADED_TRAVEL: 1.0 - odd, s.UNLOADING: odd},
+            s.LOADED_TRAVEL: {s.UNLOADING: 1.0 - redig, s.LOADING: redig},
+            s.UNLOADING: {s.EMPTY_TRAVEL: 1.0 - odd, s.LOADING: odd},
+        }
+        rows = []
+        for i in HiddenState:
+            shares = {
+                j: w
+                for j, w in exits[i].items()
+                if w > 0.0 and self.allows(STATE_PHASE[i], STATE_PHASE[j])
+            }
+            total = sum(shares.values())
+            leave = SAMPLE_PERIOD_S / stay[i] if total > 0.0 else 0.0
+            scale = (
+                self.travel_self_loop_scale
+                if STATE_PHASE[i] == Phase.TRAVEL
+                else self.work_self_loop_scale
+            )
+            if 0.0 < leave < 1.0:  # Kaldi's self-loop scale: log stay and log leave scaled
+                scaled_leave = leave**scale
+                leave = scaled_leave / (scaled_leave + (1.0 - leave) ** scale)
+            row = [0.0] * len(HiddenState)
+            row[i] = 1.0 - leave
+            for j, w in shares.items():
+                row[j] += leave * w / total
+            rows.append(tuple(row))
+        return tuple(rows)
+
+    def initial_belief(self) -> tuple[float, ...]:
+        """Belief at the start and after a forget: the class prior, travel split in two."""
+        travel, loading, unloading = self.class_prior
+        total = travel + loading + unloading
+        return (
+            travel / 2 / total,
+            loading / total,
+            travel / 2 / total,
+            unloading / total,
+        )
 
 
 class SupervisedPhase(NamedTuple):
@@ -236,7 +361,7 @@ class SupervisedPhase(NamedTuple):
     t: float
     phase: Phase
     raw_phase: Phase  # the model's arg-max, UNKNOWN when there are no usable probabilities
-    confidence: float  # probability of `phase` (0..1); 0 when UNKNOWN
+    confidence: float  # the decoder's belief in `phase` (0..1); 0 when UNKNOWN
     fault: FaultCode | None
     changed: bool  # phase differs from the previous decision's
 
@@ -247,22 +372,37 @@ class SupervisedPhase(NamedTuple):
 
 
 class PhaseSupervisor:
-    """Debouncing, table-driven state machine over the model's per-sample probabilities."""
+    """Online HMM forward filter with the Y-cycle grammar, and a table-driven fault mode."""
 
     def __init__(self, config: SupervisorConfig | None = None) -> None:
         self.config = config if config is not None else SupervisorConfig()
+        cfg = self.config
+        a = cfg.transition_matrix()
+        n = len(HiddenState)
+        # Predecessors of each state with their transition probability (the table is sparse).
+        self._predecessors = tuple(
+            tuple((i, a[i][j]) for i in range(n) if a[i][j] > 0.0) for j in range(n)
+        )
+        self._inverse_prior = tuple(1.0 / p for p in cfg.class_prior)
+        self._weight = cfg.evidence_weight
+        # Known phases each known phase may be followed by (itself first).
+        self._successors = {
+            phase: (phase, *(p for p in KNOWN_PHASES if p != phase and cfg.allows(phase, p)))
+            for phase in KNOWN_PHASES
+        }
+        self._successors[Phase.UNKNOWN] = KNOWN_PHASES
         self.reset()
 
     def reset(self) -> None:
-        """Back to the start: UNKNOWN (STARTING) until the first valid window."""
+        """Back to the start: UNKNOWN (STARTING) until the first valid window, all forgotten."""
         self.mode = Mode.STARTING
         self.phase = Phase.UNKNOWN
+        self.last_known_phase = Phase.UNKNOWN  # the grammar's memory across UNKNOWN
+        self.belief: list[float] = list(self.config.initial_belief())
         self._last_t: float | None = None
-        self._entered_t = 0.0  # when the current phase was entered
-        self._low_since: float | None = None  # first unsupported sample of the current phase
-        self._candidate: Phase | None = None
-        self._candidate_count = 0
+        self._low_since: float | None = None  # first unsure sample of the current phase
         self._good_samples = 0  # consecutive good samples since the last fault
+        self._blind_samples = 0  # consecutive samples without evidence
         self._fault = FaultCode.STARTING  # reported while in an UNKNOWN mode
 
     def step(
@@ -275,7 +415,7 @@ class PhaseSupervisor:
         """Decide the phase of the sample at time `t` (seconds, non-decreasing).
 
         `input_fault` lets the caller say why inputs are invalid (INPUT_INVALID,
-        INPUT_TIMEOUT or BUS_FAULT); it is ignored while inputs are valid.
+        INPUT_TIMEOUT, BUS_FAULT or OUT_OF_DISTRIBUTION); ignored while inputs are valid.
         """
         cfg = self.config
         previous_phase = self.phase
@@ -284,36 +424,47 @@ class PhaseSupervisor:
         raw_phase = KNOWN_PHASES[probs.index(max(probs))] if probs is not None else Phase.UNKNOWN
 
         fault = self._fault_of(t, probabilities, model_ok, inputs_valid, input_fault)
-        if fault is not None:
-            event = Event.FAULT
-            self._fault = fault
-            self._good_samples = 0
-            self._reset_candidate()
-        elif probs is None:  # window (re)filling while starting or recovering
-            event = Event.NO_WINDOW
-            self._reset_candidate()  # the debounce needs consecutive confident samples
+        candidate = Phase.UNKNOWN
+        belief = 0.0
+        if fault is not None or probs is None:
+            if self.mode != Mode.STARTING:  # before any evidence the belief stays the prior
+                self._predict_blind()
+            if fault is not None:
+                event = Event.FAULT
+                self._fault = fault
+                self._good_samples = 0
+            else:  # window (re)filling while starting or recovering
+                event = Event.NO_WINDOW
         else:
+            self._update(probs)
             self._good_samples += 1
-            self._track_candidate(probs, raw_phase)
-            event = self._classify(t, probs)
+            candidate, belief, top_belief = self._best_allowed()
+            event = self._classify(t, belief, top_belief)
         if _finite(t):
             self._last_t = t
 
         next_mode = MODE_TRANSITIONS.get((self.mode, event))
         assert next_mode is not None, f"no transition for {self.mode} on {event}"
-        self._apply(t, event, next_mode)
-
-        if self.phase != Phase.UNKNOWN and probs is not None:
-            confidence = float(min(max(probs[self.phase], 0.0), 1.0))
+        if next_mode in _PHASE_MODES:
+            if candidate != self.phase or next_mode == Mode.TRACKING:
+                self._low_since = None
+            if next_mode == Mode.HOLDING and self._low_since is None:
+                self._low_since = t
+            self.phase = candidate
+            self.last_known_phase = candidate
+            confidence = min(max(belief, 0.0), 1.0)
+            reported_fault: FaultCode | None = (
+                None if next_mode == Mode.TRACKING else FaultCode.LOW_CONFIDENCE
+            )
         else:
+            self.phase = Phase.UNKNOWN
+            self._low_since = None
             confidence = 0.0
-        if self.mode == Mode.TRACKING:
-            reported_fault: FaultCode | None = None
-        elif self.mode in (Mode.HOLDING, Mode.SEARCHING):
-            reported_fault = FaultCode.LOW_CONFIDENCE
-        else:
-            reported_fault = self._fault
-        assert previous_phase is self.phase or cfg.allows(previous_phase, self.phase)
+            reported_fault = (
+                FaultCode.LOW_CONFIDENCE if next_mode == Mode.SEARCHING else self._fault
+            )
+        self.mode = next_mode
+        assert cfg.allows(previous_phase, self.phase)
         return SupervisedPhase(
             t=t,
             phase=self.phase,
@@ -323,7 +474,76 @@ class PhaseSupervisor:
             changed=self.phase != previous_phase,
         )
 
+    def phase_belief(self) -> tuple[float, float, float]:
+        """The decoder's current belief per known phase (travel, loading, unloading)."""
+        b = self.belief
+        return (b[0] + b[2], b[1], b[3])
+
     # -- helpers -------------------------------------------------------------
+
+    def _predict(self) -> list[float]:
+        b = self.belief
+        return [sum(b[i] * a for i, a in preds) for preds in self._predecessors]
+
+    def _update(self, probs: list[float]) -> None:
+        """One forward-filter step with the sample's evidence."""
+        inv = self._inverse_prior
+        w = self._weight
+        floor = _PROBABILITY_FLOOR
+        e_travel = max(probs[0], floor) * inv[0]
+        e_loading = max(probs[1], floor) * inv[1]
+        e_unloading = max(probs[2], floor) * inv[2]
+        if w != 1.0:
+            e_travel, e_loading, e_unloading = e_travel**w, e_loading**w, e_unloading**w
+        b = self._predict()
+        b[0] *= e_travel
+        b[1] *= e_loading
+        b[2] *= e_travel
+        b[3] *= e_unloading
+        self._normalise(b)
+        self._blind_samples = 0
+
+    def _predict_blind(self) -> None:
+        """A sample without evidence: the belief moves through the table; long spans forget."""
+        self._blind_samples += 1
+        if self._blind_samples >= self.config.forget_after_samples:
+            self.belief = list(self.config.initial_belief())
+            self.last_known_phase = Phase.UNKNOWN
+            return
+        self._normalise(self._predict())
+
+    def _normalise(self, b: list[float]) -> None:
+        total = b[0] + b[1] + b[2] + b[3]
+        if not (total > 0.0 and math.isfinite(total)):  # cannot happen with the floor; be safe
+            self.belief = list(self.config.initial_belief())
+            return
+        self.belief = [v / total for v in b]
+
+    def _best_allowed(self) -> tuple[Phase, float, float]:
+        """(the phase of highest belief the grammar allows after the last known phase,
+        its belief, the highest belief of any phase)."""
+        b = self.belief
+        by_phase = (b[0] + b[2], b[1], b[3])
+        best = Phase.UNKNOWN
+        best_belief = -1.0
+        for phase in self._successors[self.last_known_phase]:
+            value = by_phase[phase]
+            if value > best_belief or (value == best_belief and phase < best):
+                best, best_belief = phase, value
+        return best, best_belief, max(by_phase)
+
+    def _classify(self, t: float, belief: float, top_belief: float) -> Event:
+        cfg = self.config
+        if self.mode == Mode.RECOVERING and self._good_samples < cfg.recovery_samples:
+            return Event.PENDING
+        if belief >= cfg.min_confidence:
+            return Event.CONFIDENT
+        if self.mode in _PHASE_MODES:
+            low_since = self._low_since if self._low_since is not None else t
+            if t - low_since >= cfg.hold_low_confidence_s:
+                return Event.HOLD_EXPIRED
+        # Confident in a phase the grammar does not allow yet: take the allowed way there.
+        return Event.DETOUR if top_belief >= cfg.min_confidence else Event.UNSURE
 
     def _check_probabilities(self, probabilities: object) -> tuple[list[float] | None, bool]:
         """(the three probabilities as Python floats or None, whether the output is usable)."""
@@ -367,62 +587,6 @@ class PhaseSupervisor:
         if probabilities is None and self.mode in (Mode.STARTING, Mode.RECOVERING):
             return None  # the window is still (re)filling: not a new fault, not a good sample
         return FaultCode.MODEL_FAULT
-
-    def _reset_candidate(self) -> None:
-        self._candidate = None
-        self._candidate_count = 0
-
-    def _track_candidate(self, probs: list[float], raw_phase: Phase) -> None:
-        current = self.phase if self.mode in _PHASE_MODES else Phase.UNKNOWN
-        if raw_phase == current or probs[raw_phase] < self.config.enter_confidence:
-            self._reset_candidate()
-        elif raw_phase == self._candidate:
-            self._candidate_count += 1
-        else:
-            self._candidate = raw_phase
-            self._candidate_count = 1
-
-    def _classify(self, t: float, probs: list[float]) -> Event:
-        cfg = self.config
-        debounced = self._candidate is not None and self._candidate_count >= cfg.debounce_samples
-        if self.mode not in _PHASE_MODES:
-            recovering = self.mode == Mode.RECOVERING
-            recovered = not recovering or self._good_samples >= cfg.recovery_samples
-            if debounced and recovered:
-                return Event.CONFIRMED
-            return Event.RECOVERED if recovering and recovered else Event.PENDING
-        if (
-            debounced
-            and self._candidate is not None
-            and t - self._entered_t >= cfg.min_dwell_s(self.phase)
-            and cfg.allows(self.phase, self._candidate)
-        ):
-            return Event.CONFIRMED
-        if probs[self.phase] >= cfg.exit_confidence:
-            return Event.SUPPORTED
-        low_since = self._low_since if self._low_since is not None else t
-        if t - low_since >= cfg.hold_low_confidence_s:
-            return Event.HOLD_EXPIRED
-        return Event.UNSUPPORTED
-
-    def _apply(self, t: float, event: Event, next_mode: Mode) -> None:
-        if event == Event.CONFIRMED:
-            assert self._candidate is not None
-            self.phase = self._candidate
-            self._entered_t = t
-            self._low_since = None
-            self._reset_candidate()
-        elif event == Event.SUPPORTED:
-            self._low_since = None
-        elif event == Event.UNSUPPORTED and self._low_since is None:
-            self._low_since = t
-        if next_mode not in _PHASE_MODES:
-            if self.phase != Phase.UNKNOWN:
-                # Fresh debounce on the way back, so UNKNOWN lasts >= debounce_samples.
-                self._reset_candidate()
-            self.phase = Phase.UNKNOWN
-            self._low_since = None
-        self.mode = next_mode
 
 
 def _finite(value: float) -> bool:
