@@ -1,5 +1,9 @@
 """Hypothesis properties of the phase supervisor, for any sequence of (dt, probabilities, validity).
 
+The grammar across UNKNOWN (never loading next to unloading once UNKNOWN is removed),
+UNKNOWN whenever inputs are invalid or faulted, the fields the strategy reads consistent,
+determinism, and reset() forgetting.
+
 The sequences are built from segments (a phase held for a while, confident or not, with noise,
 NaN, missing or malformed outputs, invalid inputs, clock jumps), so that the supervisor really
 enters, holds and leaves phases instead of sitting in UNKNOWN.
@@ -17,13 +21,12 @@ from can_gateway.core.signals import SAMPLE_PERIOD_S, Phase
 from can_gateway.core.supervisor import (
     INPUT_FAULTS,
     KNOWN_PHASES,
+    Y_CYCLE_TRANSITIONS,
     FaultCode,
     PhaseSupervisor,
     SupervisedPhase,
     SupervisorConfig,
 )
-
-HARD_FAULTS = INPUT_FAULTS | {FaultCode.MODEL_FAULT}
 Y_ORDER = (Phase.TRAVEL, Phase.LOADING, Phase.TRAVEL, Phase.UNLOADING)
 
 
@@ -115,15 +118,14 @@ def drive(config: SupervisorConfig, samples: list[Sample]) -> list[SupervisedPha
     return [sup.step(s.t, s.probabilities, s.inputs_valid, s.input_fault) for s in samples]
 
 
-def check_invariants(
-    config: SupervisorConfig, samples: list[Sample], out: list[SupervisedPhase], strict: bool
-) -> None:
-    """The properties; `strict` adds those that hold for the default config's numbers."""
+def check_invariants(config: SupervisorConfig, samples: list[Sample], out: list[SupervisedPhase]) -> None:
+    """The properties every config must keep."""
     previous = Phase.UNKNOWN
     last_t: float | None = None
-    run_start: tuple[Phase, float] | None = None  # (phase, time it was entered)
+    last_known = Phase.UNKNOWN  # the grammar's memory, as the header defines it
+    blind = 0  # consecutive samples without evidence
     good_since_fault: int | None = None  # None: no fault yet
-    low_since: float | None = None  # first sample of the current unsupported stretch
+    low_since: float | None = None  # first sample of the current low-confidence stretch
     for k, (s, d) in enumerate(zip(samples, out, strict=True)):
         # Output is always well-formed.
         assert isinstance(d.phase, Phase) and isinstance(d.raw_phase, Phase)
@@ -131,64 +133,54 @@ def check_invariants(
         assert d.fault is None or isinstance(d.fault, FaultCode)
         assert d.t == s.t
         assert d.changed == (d.phase != previous)
-        # UNKNOWN always says why; a known phase only comes from a good sample.
+        # The fields the strategy reads agree: UNKNOWN always says why, a phase without a
+        # fault is a confident one, LOW_CONFIDENCE on a phase is an unsure one.
         if d.phase == Phase.UNKNOWN:
             assert d.fault is not None and d.confidence == 0.0
+        elif d.fault is None:
+            assert d.confidence >= config.min_confidence
+        else:
+            assert d.fault == FaultCode.LOW_CONFIDENCE
+            assert d.confidence < config.min_confidence
+        assert d.fault_value == (0 if d.fault is None else int(d.fault))
         bad_time = last_t is not None and s.t < last_t
+        good = s.inputs_valid and not bad_time and s.good_probabilities
         if not s.inputs_valid:
             assert d.phase == Phase.UNKNOWN
             assert d.fault in INPUT_FAULTS or bad_time
-        if bad_time or not s.good_probabilities:
+        if not good:
             assert d.phase == Phase.UNKNOWN
-        if s.good_probabilities and d.phase != Phase.UNKNOWN:
-            assert s.probabilities is not None
-            assert d.confidence == float(s.probabilities[d.phase])
-        # Never a switch the table forbids, in particular never loading <-> unloading.
-        assert {previous, d.phase} != {Phase.LOADING, Phase.UNLOADING}
+        assert (d.raw_phase == Phase.UNKNOWN) == (not s.good_probabilities)
+        if s.good_probabilities and s.probabilities is not None:
+            assert d.raw_phase == int(np.argmax(s.probabilities))
+        # The grammar, across UNKNOWN: never a known phase the table forbids after the
+        # last known one, in particular never loading <-> unloading, unless the
+        # decoder forgot (forget_after_s without evidence).
+        blind = 0 if good else blind + 1
+        if blind >= config.forget_after_samples:
+            last_known = Phase.UNKNOWN
+        if d.phase != Phase.UNKNOWN:
+            if config.allowed_transitions <= Y_CYCLE_TRANSITIONS:
+                assert {last_known, d.phase} != {Phase.LOADING, Phase.UNLOADING}
+            assert config.allows(last_known, d.phase)
+            last_known = d.phase
         assert config.allows(previous, d.phase)
-        # Minimum dwell: only a switch to UNKNOWN may end a phase early.
-        if run_start is not None and d.phase != run_start[0]:
-            phase, entered = run_start
-            if d.phase != Phase.UNKNOWN:
-                assert s.t - entered >= config.min_dwell_s(phase)
-            elif strict and s.t - entered < config.min_dwell_s(phase):
-                assert d.fault in HARD_FAULTS  # cut short by a fault, not by the hold
-        # Debounce: a phase is entered only after debounce_samples consecutive confident samples.
-        if d.phase != previous and d.phase != Phase.UNKNOWN:
-            window = samples[k - config.debounce_samples + 1 : k + 1]
-            assert len(window) == config.debounce_samples
-            for x in window:
-                assert x.good_probabilities and x.probabilities is not None
-                assert int(np.argmax(x.probabilities)) == d.phase
-                assert x.probabilities[d.phase] >= config.enter_confidence
-        # Recovery: after a fault, re-entry needs recovery_samples good samples.
+        # Recovery: after a fault, a known phase needs recovery_samples good samples.
         fault_here = bad_time or not s.inputs_valid or not s.good_probabilities
         if fault_here and not (s.probabilities is None and s.inputs_valid and not bad_time):
             good_since_fault = 0
-        elif s.good_probabilities and good_since_fault is not None:
+        elif good and good_since_fault is not None:
             good_since_fault += 1
         if previous == Phase.UNKNOWN and d.phase != Phase.UNKNOWN:
-            assert d.raw_phase == d.phase and d.confidence >= config.enter_confidence
-            if good_since_fault is not None and any(
-                not x.inputs_valid or (x.probabilities is not None and not x.good_probabilities)
-                for x in samples[:k]
-            ):
+            if good_since_fault is not None:
                 assert good_since_fault >= config.recovery_samples
-        # Low confidence is held for less than hold_low_confidence_s.
-        unsupported = (
-            d.phase != Phase.UNKNOWN
-            and s.good_probabilities
-            and s.probabilities is not None
-            and s.probabilities[d.phase] < config.exit_confidence
-        )
-        if not unsupported:
+        # Low confidence is held for less than hold_low_confidence_s in one phase.
+        if d.phase == Phase.UNKNOWN or d.fault is None:
             low_since = None
         else:
             if low_since is None or d.phase != previous:
                 low_since = s.t
-            assert s.t - low_since < config.hold_low_confidence_s
-        if d.phase != previous:
-            run_start = (d.phase, s.t) if d.phase != Phase.UNKNOWN else None
+            assert s.t - low_since < config.hold_low_confidence_s or s.t == low_since
         previous = d.phase
         if np.isfinite(s.t):
             last_t = s.t
@@ -202,21 +194,37 @@ SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[Heal
 def test_properties_default_config(samples: list[Sample]) -> None:
     config = SupervisorConfig()
     out = drive(config, samples)
-    check_invariants(config, samples, out, strict=True)
+    check_invariants(config, samples, out)
+    # Deterministic: the same samples give the same decisions.
+    assert drive(config, samples) == out
 
 
 @st.composite
 def configs(draw: st.DrawFn) -> SupervisorConfig:
-    exit_c = draw(st.floats(0.0, 0.7))
+    allowed = draw(
+        st.sampled_from(
+            [
+                Y_CYCLE_TRANSITIONS,
+                Y_CYCLE_TRANSITIONS - {(Phase.TRAVEL, Phase.UNLOADING)},
+                Y_CYCLE_TRANSITIONS | {(Phase.LOADING, Phase.UNLOADING)},
+            ]
+        )
+    )
     return SupervisorConfig(
-        min_dwell_travel_s=draw(st.floats(0.0, 2.0)),
-        min_dwell_loading_s=draw(st.floats(0.0, 2.0)),
-        min_dwell_unloading_s=draw(st.floats(0.0, 2.0)),
-        debounce_samples=draw(st.integers(1, 8)),
-        enter_confidence=draw(st.floats(exit_c, 1.0)),
-        exit_confidence=exit_c,
+        mean_travel_s=draw(st.floats(0.02, 30.0)),
+        mean_loading_s=draw(st.floats(0.02, 10.0)),
+        mean_unloading_s=draw(st.floats(0.02, 10.0)),
+        redig_share=draw(st.floats(0.0, 1.0)),
+        out_of_order_share=draw(st.floats(0.0, 1.0)),
+        class_prior=draw(st.tuples(*[st.floats(0.01, 1.0)] * 3)),
+        evidence_weight=draw(st.floats(0.05, 1.0)),
+        travel_self_loop_scale=draw(st.floats(0.01, 1.0)),
+        work_self_loop_scale=draw(st.floats(0.01, 1.0)),
+        min_confidence=draw(st.floats(0.0, 1.0)),
         hold_low_confidence_s=draw(st.floats(0.0, 2.0)),
         recovery_samples=draw(st.integers(1, 12)),
+        forget_after_s=draw(st.sampled_from([0.0, 0.1, 0.5, 10.0])),
+        allowed_transitions=allowed,
     )
 
 
@@ -224,7 +232,52 @@ def configs(draw: st.DrawFn) -> SupervisorConfig:
 @given(configs(), sequences())
 def test_properties_any_config(config: SupervisorConfig, samples: list[Sample]) -> None:
     out = drive(config, samples)
-    check_invariants(config, samples, out, strict=False)
+    check_invariants(config, samples, out)
+
+
+@SETTINGS
+@given(sequences(), sequences())
+def test_reset_forgets_everything(first: list[Sample], second: list[Sample]) -> None:
+    config = SupervisorConfig()
+    sup = PhaseSupervisor(config)
+    for s in first:
+        sup.step(s.t, s.probabilities, s.inputs_valid, s.input_fault)
+    sup.reset()
+    again = [sup.step(s.t, s.probabilities, s.inputs_valid, s.input_fault) for s in second]
+    assert again == drive(config, second)
+
+
+@SETTINGS
+@given(
+    st.sampled_from([Phase.LOADING, Phase.UNLOADING]),
+    st.integers(1, 499),
+    st.sampled_from(sorted(INPUT_FAULTS | {FaultCode.MODEL_FAULT})),
+    st.floats(0.8, 1.0),
+)
+def test_a_work_phase_is_never_followed_by_the_other_across_unknown(
+    work: Phase, unknown_samples: int, fault: FaultCode, confidence: float
+) -> None:
+    # The issue's case: loading, a short UNKNOWN, then a model that says unloading.
+    other = Phase.UNLOADING if work == Phase.LOADING else Phase.LOADING
+    sup = PhaseSupervisor()
+    t = 0.0
+    out = []
+    for phase, n, valid in ((work, 100, True), (work, unknown_samples, False), (other, 100, True)):
+        for _ in range(n):
+            p = np.full(3, (1.0 - confidence) / 2.0)
+            p[phase] = confidence
+            if fault == FaultCode.MODEL_FAULT and not valid:
+                p, valid_now = np.array([np.nan, 0.5, 0.5]), True
+            else:
+                valid_now = valid
+            out.append(sup.step(t, p, valid_now, fault))
+            t += SAMPLE_PERIOD_S
+    known = [d.phase for d in out if d.phase != Phase.UNKNOWN]
+    runs = [p for i, p in enumerate(known) if i == 0 or p != known[i - 1]]
+    assert unknown_samples < sup.config.forget_after_samples
+    assert runs[0] == work and Phase.TRAVEL in runs and runs[-1] == other
+    assert all({a, b} != {Phase.LOADING, Phase.UNLOADING} for a, b in zip(runs, runs[1:]))
+    assert all(d.phase == Phase.UNKNOWN for d in out[100 : 100 + unknown_samples])
 
 
 @settings(max_examples=200, deadline=None)
