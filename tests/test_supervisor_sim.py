@@ -1,4 +1,4 @@
-"""The supervisor on simulated Y cycles: measured boundary delay, flicker removal, no L<->U.
+"""The supervisor on simulated Y cycles: measured boundary delay, flicker reduction, no L<->U.
 
 The probabilities come from the simulator's labels through a surrogate model that makes
 the errors the paper reports (Fig. 7: hesitation at phase boundaries, isolated short
@@ -61,40 +61,40 @@ def supervise(argmax: np.ndarray, config: SupervisorConfig) -> np.ndarray:
     return out
 
 
-def test_clean_boundaries_cost_exactly_the_documented_delay(labels: np.ndarray) -> None:
+def test_clean_boundaries_cost_the_documented_delay(labels: np.ndarray) -> None:
+    # Header: a model at 0.9 enters a work phase one sample late and leaves it on time.
     config = SupervisorConfig()
     supervised = supervise(labels, config)
     truth_runs, sup_runs = runs(labels), runs(supervised)
-    assert sup_runs[0] == (Phase.UNKNOWN, 0)  # starting
-    assert [v for v, _ in sup_runs[1:]] == [v for v, _ in truth_runs]
-    delays = [s - t for (_, t), (_, s) in zip(truth_runs, sup_runs[1:], strict=True)]
-    assert set(delays) == {config.boundary_delay_samples}
-    print(f"\n{len(delays)} boundaries, delay {delays[0]} samples ({delays[0] * 20} ms) each")
+    assert [v for v, _ in sup_runs] == [v for v, _ in truth_runs]  # known from the start
+    delays = [s - t for (_, t), (_, s) in zip(truth_runs, sup_runs, strict=True)]
+    for (phase, _), delay in zip(truth_runs[1:], delays[1:], strict=True):
+        assert delay == (0 if phase == Phase.TRAVEL else 1)
+    print(f"\n{len(delays)} boundaries, delays {sorted(set(delays))} samples")
 
 
-def test_hesitation_and_flicker_are_removed_without_missing_a_phase(labels: np.ndarray) -> None:
+def test_hesitation_and_flicker_are_reduced_without_missing_a_phase(labels: np.ndarray) -> None:
     config = SupervisorConfig()
     argmax = surrogate(labels, seed=5)
     supervised = supervise(argmax, config)
     truth_runs, raw_runs, sup_runs = runs(labels), runs(argmax), runs(supervised)
-    # Every phase of the truth, in order, and nothing else: no flicker survives.
-    assert [v for v, _ in sup_runs[1:]] == [v for v, _ in truth_runs]
     assert len(raw_runs) > 2 * len(truth_runs)  # the surrogate really flickers
-    delays = np.array([s - t for (_, t), (_, s) in zip(truth_runs, sup_runs[1:], strict=True)])
-    # The switch needs debounce_samples consecutive samples of the new phase; hesitation can
-    # move those by up to HESITATION samples either way (never before the boundary here).
-    assert delays[1:].min() >= max(config.boundary_delay_samples - HESITATION, 0)
-    assert delays[1:].max() <= config.boundary_delay_samples + HESITATION
-    known = supervised != Phase.UNKNOWN
+    # Tuned on the shipped model, whose errors are long runs, the decoder follows a
+    # confident model quickly: it removes single-sample flicker inside travel and what
+    # the grammar forbids, not all 2-3 sample flicker (the old debounce did, at a cost
+    # on the real model). It still finds every true phase near its start.
+    assert len(sup_runs) < 0.75 * len(raw_runs)
+    starts = {(v, s) for v, s in sup_runs}
+    for phase, start in truth_runs[1:]:
+        assert any((phase, start + d) in starts for d in range(-HESITATION, HESITATION + 2))
     raw_acc = float(np.mean(argmax == labels))
-    sup_acc = float(np.mean(supervised[known] == labels[known]))
+    sup_acc = float(np.mean(supervised == labels))
     assert sup_acc > raw_acc
-    seq = supervised[known]
-    pairs = set(zip(seq[:-1].tolist(), seq[1:].tolist(), strict=True))
+    known = supervised[supervised != Phase.UNKNOWN]
+    pairs = set(zip(known[:-1].tolist(), known[1:].tolist(), strict=True))
     assert (Phase.LOADING, Phase.UNLOADING) not in pairs
     assert (Phase.UNLOADING, Phase.LOADING) not in pairs
     print(
-        f"\nraw runs {len(raw_runs)} vs truth {len(truth_runs)} vs supervised {len(sup_runs) - 1};"
-        f" accuracy raw {raw_acc:.4f} supervised {sup_acc:.4f};"
-        f" boundary delay median {np.median(delays[1:]):.0f}, max {delays[1:].max()} samples"
+        f"\nraw runs {len(raw_runs)} vs truth {len(truth_runs)} vs supervised {len(sup_runs)};"
+        f" accuracy raw {raw_acc:.4f} supervised {sup_acc:.4f}"
     )
