@@ -172,7 +172,7 @@ def test_reset_forgets_the_last_phase() -> None:
     sup, t0 = settled(L)
     sup.reset()
     assert sup.mode == Mode.STARTING and sup.phase == X and sup.last_known_phase == X
-    assert sup.belief == list(sup.config.initial_belief())
+    assert sup.belief == sup.config.initial_belief()
     d = sup.step(0.0, None, True)  # an earlier clock is fine after a reset
     assert (d.phase, d.fault) == (X, FaultCode.STARTING)
     out = run(sup, [U] * 5, t0=DT)

@@ -27,6 +27,7 @@ from can_gateway.core.supervisor import (
     SupervisedPhase,
     SupervisorConfig,
 )
+
 Y_ORDER = (Phase.TRAVEL, Phase.LOADING, Phase.TRAVEL, Phase.UNLOADING)
 
 
@@ -118,7 +119,9 @@ def drive(config: SupervisorConfig, samples: list[Sample]) -> list[SupervisedPha
     return [sup.step(s.t, s.probabilities, s.inputs_valid, s.input_fault) for s in samples]
 
 
-def check_invariants(config: SupervisorConfig, samples: list[Sample], out: list[SupervisedPhase]) -> None:
+def check_invariants(
+    config: SupervisorConfig, samples: list[Sample], out: list[SupervisedPhase]
+) -> None:
     """The properties every config must keep."""
     previous = Phase.UNKNOWN
     last_t: float | None = None
@@ -126,7 +129,7 @@ def check_invariants(config: SupervisorConfig, samples: list[Sample], out: list[
     blind = 0  # consecutive samples without evidence
     good_since_fault: int | None = None  # None: no fault yet
     low_since: float | None = None  # first sample of the current low-confidence stretch
-    for k, (s, d) in enumerate(zip(samples, out, strict=True)):
+    for s, d in zip(samples, out, strict=True):
         # Output is always well-formed.
         assert isinstance(d.phase, Phase) and isinstance(d.raw_phase, Phase)
         assert 0.0 <= d.confidence <= 1.0
@@ -171,9 +174,8 @@ def check_invariants(config: SupervisorConfig, samples: list[Sample], out: list[
             good_since_fault = 0
         elif good and good_since_fault is not None:
             good_since_fault += 1
-        if previous == Phase.UNKNOWN and d.phase != Phase.UNKNOWN:
-            if good_since_fault is not None:
-                assert good_since_fault >= config.recovery_samples
+        if previous == Phase.UNKNOWN and d.phase != Phase.UNKNOWN and good_since_fault is not None:
+            assert good_since_fault >= config.recovery_samples
         # Low confidence is held for less than hold_low_confidence_s in one phase.
         if d.phase == Phase.UNKNOWN or d.fault is None:
             low_since = None
@@ -276,7 +278,9 @@ def test_a_work_phase_is_never_followed_by_the_other_across_unknown(
     runs = [p for i, p in enumerate(known) if i == 0 or p != known[i - 1]]
     assert unknown_samples < sup.config.forget_after_samples
     assert runs[0] == work and Phase.TRAVEL in runs and runs[-1] == other
-    assert all({a, b} != {Phase.LOADING, Phase.UNLOADING} for a, b in zip(runs, runs[1:]))
+    assert all(
+        {a, b} != {Phase.LOADING, Phase.UNLOADING} for a, b in zip(runs, runs[1:], strict=False)
+    )
     assert all(d.phase == Phase.UNKNOWN for d in out[100 : 100 + unknown_samples])
 
 

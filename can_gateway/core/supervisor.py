@@ -17,10 +17,11 @@ Self-transitions are sticky, 1 - dt / mean duration of the phase (`mean_*_s`);
 `redig_share` of the exits from loaded travel go back to loading, and
 `out_of_order_share` of the exits from empty travel go to unloading (a second
 dump, a missed loading): small, so that a machine that does something else is
-followed, not locked out. Loading <-> unloading has
-no transition at all. The evidence of a sample is the model's scaled likelihood
-(p(class | x) / `class_prior`) ** `evidence_weight` (< 1 because overlapping
-windows make successive outputs far from independent).
+followed, not locked out. Loading <-> unloading has no transition at all.
+Travel and work phases have their own `*_self_loop_scale` (Kaldi's self-loop
+scale): the durations give the shape of the table, the scales how much the
+model's own smoothness is trusted. The evidence of a sample is the model's
+scaled likelihood (p(class | x) / `class_prior`) ** `evidence_weight`.
 
 Tables:
 
@@ -57,14 +58,20 @@ Rules, in the order `step` applies them:
    forgotten: the machine may have done anything meanwhile. `reset()` forgets
    all, as at power-up.
 
-Detection delay: with the shipped model, a clean boundary is reported a median
-1 sample (20 ms) after the raw arg-max switches; a model confident at 0.9 on
-each sample takes 2 samples to switch travel -> loading (the README has the
-figures per test set). Flicker of 1-2 confident samples does not switch.
+Detection delay (lag 0, so only the filter's own): a model confident at 0.9 on
+each sample enters a work phase on the second sample of it (1 sample, 20 ms,
+late; 2 at 0.8, 0 at 0.99) and leaves it on the first travel sample. With the
+shipped models on held-out simulator seeds the median delay from the true
+boundary is 1-2 samples (the old debounce: 4). A single confident sample of a
+work phase inside travel is not followed, nor up to 5 samples at 0.6; longer
+or more confident runs are: the shipped models' errors are runs of 4-40
+samples, and stickiness that removed them would delay every true boundary.
+A fixed-lag smoother over the same table would gain 0.01-0.05 points at lag 2
+(40 ms) and nothing at lag 5-25 on the tuning seeds: not worth a lag.
 
 Guarantees (the property tests hold the code to them): the sequence of known
 phases output, UNKNOWN removed, never has loading next to unloading (nor any
-pair outside `allowed_transitions`), unless more than `forget_after_s` without
+pair outside `allowed_transitions`), unless `forget_after_s` or more without
 evidence, or a `reset()`, lies between them; UNKNOWN whenever inputs are
 invalid, time is bad or the model output is unusable; same inputs, same outputs.
 """
@@ -377,20 +384,17 @@ class PhaseSupervisor:
     def __init__(self, config: SupervisorConfig | None = None) -> None:
         self.config = config if config is not None else SupervisorConfig()
         cfg = self.config
-        a = cfg.transition_matrix()
-        n = len(HiddenState)
-        # Predecessors of each state with their transition probability (the table is sparse).
-        self._predecessors = tuple(
-            tuple((i, a[i][j]) for i in range(n) if a[i][j] > 0.0) for j in range(n)
-        )
+        # The 4x4 transition matrix, row-major, for an unrolled predict (no numpy per sample).
+        self._a = tuple(v for row in cfg.transition_matrix() for v in row)
         self._inverse_prior = tuple(1.0 / p for p in cfg.class_prior)
         self._weight = cfg.evidence_weight
-        # Known phases each known phase may be followed by (itself first).
-        self._successors = {
-            phase: (phase, *(p for p in KNOWN_PHASES if p != phase and cfg.allows(phase, p)))
+        self._forget_after = cfg.forget_after_samples
+        # Known phases allowed after each phase (indexed by its value, UNKNOWN last), itself
+        # first: a tuple, because IntEnum's hash is Python code and this runs every sample.
+        self._successors: tuple[tuple[Phase, ...], ...] = tuple(
+            (phase, *(p for p in KNOWN_PHASES if p != phase and cfg.allows(phase, p)))
             for phase in KNOWN_PHASES
-        }
-        self._successors[Phase.UNKNOWN] = KNOWN_PHASES
+        ) + (KNOWN_PHASES,)
         self.reset()
 
     def reset(self) -> None:
@@ -398,7 +402,7 @@ class PhaseSupervisor:
         self.mode = Mode.STARTING
         self.phase = Phase.UNKNOWN
         self.last_known_phase = Phase.UNKNOWN  # the grammar's memory across UNKNOWN
-        self.belief: list[float] = list(self.config.initial_belief())
+        self.belief: tuple[float, ...] = self.config.initial_belief()
         self._last_t: float | None = None
         self._low_since: float | None = None  # first unsure sample of the current phase
         self._good_samples = 0  # consecutive good samples since the last fault
@@ -464,14 +468,10 @@ class PhaseSupervisor:
                 FaultCode.LOW_CONFIDENCE if next_mode == Mode.SEARCHING else self._fault
             )
         self.mode = next_mode
-        assert cfg.allows(previous_phase, self.phase)
+        # Sample to sample; the grammar across UNKNOWN is _best_allowed's.
+        assert previous_phase is self.phase or cfg.allows(previous_phase, self.phase)
         return SupervisedPhase(
-            t=t,
-            phase=self.phase,
-            raw_phase=raw_phase,
-            confidence=confidence,
-            fault=reported_fault,
-            changed=self.phase != previous_phase,
+            t, self.phase, raw_phase, confidence, reported_fault, self.phase != previous_phase
         )
 
     def phase_belief(self) -> tuple[float, float, float]:
@@ -481,56 +481,78 @@ class PhaseSupervisor:
 
     # -- helpers -------------------------------------------------------------
 
-    def _predict(self) -> list[float]:
-        b = self.belief
-        return [sum(b[i] * a for i, a in preds) for preds in self._predecessors]
+    def _predict(self) -> tuple[float, float, float, float]:
+        """The belief one sample later, before any evidence."""
+        b0, b1, b2, b3 = self.belief
+        a = self._a
+        return (
+            b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12],
+            b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13],
+            b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14],
+            b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15],
+        )
 
     def _update(self, probs: list[float]) -> None:
         """One forward-filter step with the sample's evidence."""
         inv = self._inverse_prior
-        w = self._weight
         floor = _PROBABILITY_FLOOR
-        e_travel = max(probs[0], floor) * inv[0]
-        e_loading = max(probs[1], floor) * inv[1]
-        e_unloading = max(probs[2], floor) * inv[2]
+        p0, p1, p2 = probs
+        e_travel = (p0 if p0 > floor else floor) * inv[0]
+        e_loading = (p1 if p1 > floor else floor) * inv[1]
+        e_unloading = (p2 if p2 > floor else floor) * inv[2]
+        w = self._weight
         if w != 1.0:
             e_travel, e_loading, e_unloading = e_travel**w, e_loading**w, e_unloading**w
-        b = self._predict()
-        b[0] *= e_travel
-        b[1] *= e_loading
-        b[2] *= e_travel
-        b[3] *= e_unloading
-        self._normalise(b)
+        b0, b1, b2, b3 = self.belief
+        a = self._a  # predict (as _predict, inline: this runs every sample), then weigh
+        c0 = (b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12]) * e_travel
+        c1 = (b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13]) * e_loading
+        c2 = (b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14]) * e_travel
+        c3 = (b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15]) * e_unloading
+        total = c0 + c1 + c2 + c3
+        if total > 0.0 and total < math.inf:  # always, with the floor; _set_belief is the slow way
+            scale = 1.0 / total
+            self.belief = (c0 * scale, c1 * scale, c2 * scale, c3 * scale)
+        else:
+            self._set_belief(c0, c1, c2, c3)
         self._blind_samples = 0
 
     def _predict_blind(self) -> None:
         """A sample without evidence: the belief moves through the table; long spans forget."""
         self._blind_samples += 1
-        if self._blind_samples >= self.config.forget_after_samples:
-            self.belief = list(self.config.initial_belief())
+        if self._blind_samples >= self._forget_after:
+            self.belief = self.config.initial_belief()
             self.last_known_phase = Phase.UNKNOWN
             return
-        self._normalise(self._predict())
+        self._set_belief(*self._predict())
 
-    def _normalise(self, b: list[float]) -> None:
-        total = b[0] + b[1] + b[2] + b[3]
+    def _set_belief(self, b0: float, b1: float, b2: float, b3: float) -> None:
+        """Normalised, so that the belief never under- or overflows."""
+        total = b0 + b1 + b2 + b3
         if not (total > 0.0 and math.isfinite(total)):  # cannot happen with the floor; be safe
-            self.belief = list(self.config.initial_belief())
+            self.belief = self.config.initial_belief()
             return
-        self.belief = [v / total for v in b]
+        scale = 1.0 / total
+        self.belief = (b0 * scale, b1 * scale, b2 * scale, b3 * scale)
 
     def _best_allowed(self) -> tuple[Phase, float, float]:
         """(the phase of highest belief the grammar allows after the last known phase,
         its belief, the highest belief of any phase)."""
-        b = self.belief
-        by_phase = (b[0] + b[2], b[1], b[3])
-        best = Phase.UNKNOWN
-        best_belief = -1.0
-        for phase in self._successors[self.last_known_phase]:
+        b0, b1, b2, b3 = self.belief
+        by_phase = (b0 + b2, b1, b3)
+        allowed = self._successors[self.last_known_phase]
+        best = allowed[0]
+        best_belief = by_phase[best]
+        for phase in allowed[1:]:
             value = by_phase[phase]
-            if value > best_belief or (value == best_belief and phase < best):
+            if value > best_belief:  # ties keep the current phase, then KNOWN_PHASES order
                 best, best_belief = phase, value
-        return best, best_belief, max(by_phase)
+        top = by_phase[0]
+        if by_phase[1] > top:
+            top = by_phase[1]
+        if by_phase[2] > top:
+            top = by_phase[2]
+        return best, best_belief, top
 
     def _classify(self, t: float, belief: float, top_belief: float) -> Event:
         cfg = self.config
