@@ -225,7 +225,7 @@ class SupervisorConfig:
       sticky work phases only delay true boundaries, while a sticky travel resists false
       entries into work phases and keeps the memory of loaded vs empty travel. Supervised
       accuracy bilstm / 2-LSTM (raw 98.63 / 98.51 %): one scale for all 1.0: 98.59 /
-      98.55 %, 0.05: 98.79 / 98.69 %; travel 0.2 work 0.02: 98.84 / 98.76 %; travel 0.5
+      98.49 %, 0.05: 98.79 / 98.69 %; travel 0.2 work 0.02: 98.84 / 98.76 %; travel 0.5
       work 0.02: 98.86 / 98.77 %; travel 1.0 work 0.02: 98.82 / 98.71 %. The
       grammar's travel split is worth 0.08 points (3-state-like shares: 98.71 %).
     """
