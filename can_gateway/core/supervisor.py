@@ -234,7 +234,7 @@ class SupervisorConfig:
     mean_loading_s: float = 3.5
     mean_unloading_s: float = 2.8
     redig_share: float = 0.2  # exits from loaded travel back to loading
-    out_of_order_share: float = 0.02  # exits from travel against the Y order
+    out_of_order_share: float = 0.02  # exits from empty travel to unloading (against the Y order)
     # Class frequencies the model's posteriors carry: evidence = (p / prior) ** weight.
     class_prior: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
     evidence_weight: float = 1.0
