@@ -62,10 +62,11 @@ class Plan:
     seed: int = 1
     arch: str = "crdnn_2bilstm"
     window: int = 25
-    epochs: int = 10
+    epochs: int = 8
     patience: int = 3
     lr: float = 1e-3
-    train_stride: int = 2
+    train_stride: int = 3  # neighbouring windows at 50 Hz are near copies
+    threads: int = 1  # two torch threads spin and lose on a shared 2-core box
     ship_runs: int = 16  # --ship: runs from every axis value to fine-tune on
     ship_epochs: int = 4
     ship_lr: float = 3e-4
@@ -139,6 +140,7 @@ def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, An
         max_epochs=plan.epochs,
         patience=plan.patience,
         train_stride=plan.train_stride,
+        threads=plan.threads,
         progress=progress,
     )
     _log(
@@ -215,6 +217,7 @@ def run_ship(
         max_epochs=plan.ship_epochs,
         patience=plan.patience,
         train_stride=plan.train_stride,
+        threads=plan.threads,
         init_state=base.model.state_dict(),
         progress=progress,
     )

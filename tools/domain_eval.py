@@ -1,0 +1,245 @@
+"""The leave-domains-out test runs as a user meets them: bus logs through `replay`'s pipeline.
+
+Re-creates the study's split (can_gateway/train/leave_out.py `Plan`, the same
+seeds), writes every in-domain and out-of-domain test run as a candump log with
+its truth.csv (missing frames left out, as the simulated ECUs dropped them),
+replays each through the real pipeline (codec, E2E, timeouts, OOD guard,
+supervisor: `can_gateway.evaluation`, what `can-gateway evaluate --log
+--labels` runs) and pools the scores. With `--pressure-scale 3` it also runs
+the foreign-scale check: every pressure x3, without and with a `calibrate`d
+machine.toml. No torch.
+
+    python tools/domain_eval.py --model models/NAME.onnx --out reports/domains_replay.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from can_gateway.config import Settings, load_settings
+from can_gateway.core.signals import INPUT_SIGNALS
+from can_gateway.evaluation import Decisions, score
+from can_gateway.labels import read_labels
+from can_gateway.sim.buslog import write_bus_log, write_truth_csv
+
+PRESSURES = [
+    INPUT_SIGNALS.index(s)
+    for s in ("BucketCylPressureDiff", "DriveCircuitPressureDiff", "BoomCylPressureDiff")
+]
+
+
+def replay_all(log: Path, settings: Settings, model: str | None) -> list[dict[str, Any]]:
+    from can_gateway.adapters.logfile import read_frames
+    from can_gateway.replay import REPLAY_BATCH, replay_frames
+    from can_gateway.runtime import build_pipeline
+
+    pipeline = build_pipeline(settings, model)
+    out: list[dict[str, Any]] = []
+    replay_frames(
+        pipeline, read_frames(log), on_decision=out.append, batch=REPLAY_BATCH, overlap=True
+    )
+    return out
+
+
+def evaluate_run(
+    sim: Any, work: Path, name: str, model: str | None, config: Path | None = None
+) -> dict[str, Any]:
+    log, truth = work / f"{name}.log", work / f"{name}.truth.csv"
+    if not log.exists():
+        write_bus_log(sim, log)
+        write_truth_csv(sim, truth)
+    settings = load_settings(config) if config is not None else Settings()
+    decisions = replay_all(log, settings, model)
+    result = score(Decisions.of(decisions), read_labels(truth))
+    ood = np.array([d["fault"] == "out_of_distribution" for d in decisions])
+    regen = np.array([bool(d["regen"]) for d in decisions])
+    result["regen_while_ood"] = int(np.sum(ood & regen))
+    result["ood_decisions"] = int(ood.sum())
+    result["working_ood_share"] = _working_ood_share(sim, decisions, ood)
+    return result
+
+
+def _working_ood_share(sim: Any, decisions: list[dict[str, Any]], ood: np.ndarray) -> float | None:
+    """Share of working samples (core/ood.py's label-free definition) that are out_of_distribution."""
+    try:
+        from can_gateway.core.ood import working_mask
+    except ImportError:
+        return None
+    t = np.array([d["t"] for d in decisions])
+    k = np.clip(np.round((t - sim.t[0]) / 0.02).astype(int), 0, len(sim.t) - 1)
+    working = np.asarray(working_mask(sim.signals), dtype=bool)[k]
+    return float(ood[working].mean()) if working.any() else None
+
+
+def pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    cm = np.sum([np.asarray(r["confusion"]) for r in rows], axis=0)
+    n = int(cm.sum())
+    raw_correct = sum(r["raw_accuracy"] * r["samples"]["labelled"] for r in rows)
+    return {
+        "runs": len(rows),
+        "samples": n,
+        "accuracy": float(np.trace(cm[:, :3]) / n),
+        "raw_accuracy": float(raw_correct / n),
+        "unknown_share": float(cm[:, 3].sum() / n),
+        "direct_loading_unloading": int(sum(r["direct_loading_unloading"] for r in rows)),
+        "ood_share": float(np.mean([r["ood_share"] for r in rows])),
+        "regen_while_ood": int(sum(r["regen_while_ood"] for r in rows)),
+        "supervised_not_worse_runs": int(sum(r["accuracy"] >= r["raw_accuracy"] for r in rows)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    from can_gateway.train.leave_out import Plan
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--model", default=None, help="model to evaluate (default: the shipped one)"
+    )
+    parser.add_argument("--out", type=Path, default=Path("reports/domains_replay.md"))
+    parser.add_argument("--work", type=Path, default=None, help="keep the logs here")
+    parser.add_argument("--runs", type=int, default=None, help="at most this many runs per set")
+    parser.add_argument("--pressure-scale", type=float, default=3.0)
+    parser.add_argument("--scale-runs", type=int, default=3)
+    args = parser.parse_args(argv)
+    from can_gateway.sim.splits import leave_out_split
+
+    plan = Plan()
+    split = leave_out_split(
+        plan.held_out, n_train=plan.n_train, n_test=plan.n_test, cycles=plan.cycles, seed=plan.seed
+    )
+    sets = {
+        "in domain": list(split.in_domain[: plan.n_in_domain]),
+        "out of domain": list(split.test),
+    }
+    work = args.work or Path(tempfile.mkdtemp(prefix="domain_eval-"))
+    work.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    report: dict[str, Any] = {"model": args.model or "default", "sets": {}}
+    for set_name, runs in sets.items():
+        rows = []
+        for i, run in enumerate(runs[: args.runs]):
+            sim = run.simulate()
+            r = evaluate_run(sim, work, f"{set_name.replace(' ', '_')}{i:02d}", args.model)
+            r["domain"] = run.domain.name
+            r["held_out"] = [list(p) for p in run.held_out]
+            rows.append(r)
+            print(
+                f"{set_name} {i:02d} {run.domain.name}: raw {r['raw_accuracy']:.4f} sup {r['accuracy']:.4f} "
+                f"ood {r['ood_share']:.4f} LU {r['direct_loading_unloading']}",
+                file=sys.stderr,
+                flush=True,
+            )
+        report["sets"][set_name] = {"pooled": pooled(rows), "runs": rows}
+    if args.pressure_scale:
+        report["scaled"] = scaled_check(
+            sets, work, args.model, args.pressure_scale, args.scale_runs
+        )
+    report["wall_s"] = round(time.perf_counter() - started, 1)
+    write(args.out, report)
+    return 0
+
+
+def scaled_check(
+    sets: dict[str, list[Any]], work: Path, model: str | None, factor: float, n: int
+) -> dict[str, Any]:
+    """Every pressure x factor: OOD without calibration; accuracy after `calibrate`."""
+    import subprocess
+
+    out: dict[str, Any] = {"factor": factor, "runs": []}
+    runs = sets["in domain"][: (n + 1) // 2] + sets["out of domain"][: n // 2]
+    for i, run in enumerate(runs):
+        sim = run.simulate()
+        sim.signals[:, PRESSURES] *= factor
+        name = f"scaled{i:02d}"
+        plain = evaluate_run(sim, work, name, model)
+        toml = work / f"{name}.toml"
+        cmd = [
+            sys.executable,
+            "-m",
+            "can_gateway",
+            "calibrate",
+            str(work / f"{name}.log"),
+            "--out",
+            str(toml),
+        ]
+        if model:
+            cmd += ["--model", model]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        calibrated = evaluate_run(sim, work, name, model, toml) if done.returncode == 0 else None
+        out["runs"].append(
+            {
+                "domain": run.domain.name,
+                "without": {
+                    k: plain[k]
+                    for k in (
+                        "accuracy",
+                        "raw_accuracy",
+                        "ood_share",
+                        "working_ood_share",
+                        "regen_while_ood",
+                    )
+                },
+                "calibrate": done.stderr.strip().splitlines()[-1:] if done.returncode else "ok",
+                "with": None
+                if calibrated is None
+                else {
+                    k: calibrated[k]
+                    for k in ("accuracy", "raw_accuracy", "ood_share", "direct_loading_unloading")
+                },
+            }
+        )
+    return out
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.2f} %"
+
+
+def write(path: Path, report: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
+    lines = [
+        f"# Study test runs replayed as bus logs (`{report['model']}`)",
+        "",
+        "Each run written as a candump log (missing frames left out) and replayed through the real "
+        "pipeline, as `can-gateway evaluate --log --labels` does (`tools/domain_eval.py`).",
+        "",
+        "| set | runs | samples | raw | supervised | supervised >= raw (runs) | unknown | out_of_distribution | loading<->unloading sequences |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in report["sets"].items():
+        p = s["pooled"]
+        lines.append(
+            f"| {name} | {p['runs']} | {p['samples']} | {_pct(p['raw_accuracy'])} | {_pct(p['accuracy'])} | "
+            f"{p['supervised_not_worse_runs']}/{p['runs']} | {_pct(p['unknown_share'])} | {_pct(p['ood_share'])} | "
+            f"{p['direct_loading_unloading']} |"
+        )
+    if "scaled" in report:
+        sc = report["scaled"]
+        lines += [
+            "",
+            f"Every pressure x{sc['factor']:g}:",
+            "",
+            "| domain | OOD share of working samples (no calibration) | regen while OOD | accuracy without | accuracy after calibrate |",
+            "|---|---|---|---|---|",
+        ]
+        for r in sc["runs"]:
+            w = r["with"]
+            lines.append(
+                f"| {r['domain']} | {_pct(r['without']['working_ood_share'])} | {r['without']['regen_while_ood']} | "
+                f"{_pct(r['without']['accuracy'])} | {_pct(w['accuracy']) if w else r['calibrate']} |"
+            )
+    lines += ["", f"Wall time {report['wall_s']} s."]
+    path.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
