@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from can_gateway.mapping import MappingSettings
 
@@ -83,6 +83,47 @@ class LogSettings(_Section):
     format: Literal["auto", "console", "json"] = "auto"
 
 
+class SignalCalibration(_Section):
+    """value seen by the model = gain * value on the bus + offset (offset in the signal's unit)."""
+
+    gain: float = Field(default=1.0, ge=0.1, le=10.0)
+    offset: float = Field(default=0.0, ge=-200.0, le=200.0)
+
+
+class CalibrationSettings(_Section):
+    """Per-machine calibration (`can-gateway calibrate` writes it): maps this machine's readings
+    onto the scales the model was trained on, before the features and the input-envelope guard."""
+
+    model: str | None = None  # the model it was made for (a mismatch is reported, not refused)
+    source: str | None = None  # the log it was made from (informational)
+    BucketCylPressureDiff: SignalCalibration | None = None
+    DriveCircuitPressureDiff: SignalCalibration | None = None
+    BoomCylPressureDiff: SignalCalibration | None = None
+    # km/h is universal: a speed gain is a sensor fix, never made by `calibrate`.
+    VehicleSpeed: SignalCalibration | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_selector(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "DirectionSelector" in data:
+            raise ValueError("DirectionSelector is an enum (F/N/R) and is never calibrated")
+        return data
+
+    def pairs(self) -> dict[str, tuple[float, float]]:
+        """(gain, offset) of each calibrated signal."""
+        out = {}
+        for name in (
+            "BucketCylPressureDiff",
+            "DriveCircuitPressureDiff",
+            "BoomCylPressureDiff",
+            "VehicleSpeed",
+        ):
+            cal = getattr(self, name)
+            if cal is not None:
+                out[name] = (cal.gain, cal.offset)
+        return out
+
+
 class Settings(_Section):
     bus: BusSettings = Field(default_factory=BusSettings)
     model: ModelSettings = Field(default_factory=ModelSettings)
@@ -91,6 +132,8 @@ class Settings(_Section):
     log: LogSettings = Field(default_factory=LogSettings)
     # Integrator mapping (can_gateway.mapping); None: the shipped DBC's layout, plain codec.
     mapping: MappingSettings | None = None
+    # Per-machine signal calibration; None: the model's training scales as they are.
+    calibration: CalibrationSettings | None = None
 
 
 def _env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:

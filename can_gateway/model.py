@@ -8,6 +8,9 @@ came from (parameters, training data, test metrics). `load_model_bundle`
 refuses, with one line, a model whose file is missing, whose sha256 differs
 from the sidecar's, or whose inputs or classes differ from
 `can_gateway.core.signals`: a model trained on other signals must never run.
+The optional `input_envelope` key (can_gateway.core.ood) bounds the inputs the
+model was trained on; a sidecar without it (older models) runs with the
+out-of-distribution guard off, a malformed one is refused.
 
 No torch and no onnxruntime here: the scorer adapter opens the graph.
 """
@@ -22,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from can_gateway.core.features import ALLOWED_WINDOWS, FeatureSpec
+from can_gateway.core.ood import SIDECAR_KEY as ENVELOPE_KEY
+from can_gateway.core.ood import InputEnvelope
 from can_gateway.core.signals import CLASS_NAMES, INPUT_SIGNALS, INPUT_UNITS, SAMPLE_PERIOD_S
 
 SIDECAR_FORMAT = "can-gateway-model/1"
@@ -42,6 +47,7 @@ class ModelBundle:
     sidecar_path: Path
     spec: FeatureSpec
     sidecar: dict[str, Any]
+    envelope: InputEnvelope | None = None  # None: the sidecar has no input_envelope
 
     @property
     def name(self) -> str:
@@ -87,9 +93,13 @@ def build_sidecar(
     training: dict[str, Any],
     metrics: dict[str, Any],
     dynamic_time_axis: bool,
+    input_envelope: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The sidecar dict for a freshly exported graph (the sha256 is taken from the file)."""
-    return {
+    """The sidecar dict for a freshly exported graph (the sha256 is taken from the file).
+
+    `input_envelope`: `can_gateway.core.ood.fit_envelope` of the training signals.
+    """
+    sidecar: dict[str, Any] = {
         "format": SIDECAR_FORMAT,
         "name": name,
         "onnx_file": onnx_path.name,
@@ -122,6 +132,9 @@ def build_sidecar(
         "training": training,
         "metrics": metrics,
     }
+    if input_envelope:
+        sidecar[ENVELOPE_KEY] = input_envelope
+    return sidecar
 
 
 def write_sidecar(onnx_path: Path, sidecar: dict[str, Any]) -> Path:
@@ -214,4 +227,16 @@ def load_model_bundle(path: str | Path) -> ModelBundle:
         raise ModelError(
             f"model {onnx_path.name} has non-finite or non-positive normalisation statistics"
         )
-    return ModelBundle(onnx_path=onnx_path, sidecar_path=sidecar_path, spec=spec, sidecar=sidecar)
+    envelope = None
+    if sidecar.get(ENVELOPE_KEY) is not None:
+        try:
+            envelope = InputEnvelope.from_dict(sidecar[ENVELOPE_KEY])
+        except ValueError as exc:
+            raise ModelError(f"model sidecar {sidecar_path}: {exc}") from None
+    return ModelBundle(
+        onnx_path=onnx_path,
+        sidecar_path=sidecar_path,
+        spec=spec,
+        sidecar=sidecar,
+        envelope=envelope,
+    )

@@ -6,8 +6,14 @@ the very same `Pipeline`, through the same `TickDriver`, so a log replayed
 gives the decisions the live gateway gave.
 
     frame -> decode + validate (codec, source-address filter, input monitor)
-    tick  -> sample of the latest valid values -> features window -> scorer
+    tick  -> sample of the latest valid values -> per-machine calibration
+          -> input-envelope guard (core/ood.py) + features window -> scorer
           -> supervisor -> strategy -> GW_PhaseCommand (counter + CRC)
+
+A sample the guard flags keeps filling the features window (the inputs are
+valid, only foreign) but its decision is fault out_of_distribution: phase
+unknown, RegenEnable 0, FaultCode 7, and the supervisor is told the inputs are
+not valid (FaultCode.OUT_OF_DISTRIBUTION).
 
 What does not belong here: sockets, asyncio, files, wall clocks, printing.
 Things worth telling the operator (bus fault changes, clock jumps) are queued
@@ -18,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
@@ -64,6 +70,26 @@ class Scorer(Protocol):
     def predict(self, windows: np.ndarray) -> np.ndarray: ...
 
 
+class GuardVerdict(Protocol):
+    @property
+    def ood(self) -> bool: ...
+    @property
+    def signal(self) -> str | None: ...
+    @property
+    def check(self) -> str | None: ...
+    @property
+    def value(self) -> float: ...
+    @property
+    def limit(self) -> float: ...
+
+
+class InputGuard(Protocol):
+    """What the pipeline needs of an out-of-distribution guard (core.ood.OodGuard is one)."""
+
+    def step(self, t: float, values: Sequence[float]) -> GuardVerdict: ...
+    def reset(self) -> None: ...
+
+
 class TickResult(NamedTuple):
     decision: dict[str, Any]  # DESIGN.md decisions contract
     command: tuple[int, bytes] | None  # (29-bit id, 8 bytes) to send, None: send nothing
@@ -82,6 +108,7 @@ class PreparedTick(NamedTuple):
     boom_dp_bar: float
     direction: Direction
     bus_fault: bool
+    ood: bool = False  # valid inputs outside the model's training envelope
 
 
 _PHASES = tuple(Phase)
@@ -169,6 +196,16 @@ def _fault_name(fault: Any) -> str | None:
 _FAULT_CODES = _fault_codes()
 
 
+def _calibration_pairs(settings: Settings) -> list[tuple[float, float]] | None:
+    """(gain, offset) per input in INPUT_SIGNALS order from settings [calibration]; None: identity."""
+    if settings.calibration is None:
+        return None
+    pairs = settings.calibration.pairs()
+    if all(pair == (1.0, 0.0) for pair in pairs.values()):
+        return None
+    return [pairs.get(name, (1.0, 0.0)) for name in INPUT_SIGNALS]
+
+
 # --------------------------------------------------------------------------- pipeline
 @dataclass
 class PipelineCounters:
@@ -181,6 +218,7 @@ class PipelineCounters:
     model_errors: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     phase_ticks: dict[str, int] = field(default_factory=dict)
+    fault_ticks: dict[str, int] = field(default_factory=dict)  # decisions per fault code
 
     clock_events: dict[str, int] = field(default_factory=dict)
 
@@ -189,6 +227,11 @@ class PipelineCounters:
 
     def clock(self, event: str) -> None:
         self.clock_events[event] = self.clock_events.get(event, 0) + 1
+
+    @property
+    def out_of_distribution(self) -> int:
+        """Decisions whose inputs were outside the model's training envelope."""
+        return self.fault_ticks.get("out_of_distribution", 0)
 
 
 class Pipeline:
@@ -207,6 +250,7 @@ class Pipeline:
         perf_counter: Callable[[], float] | None = None,
         on_inference: Callable[[float], None] | None = None,
         on_sample: Callable[[float, list[float] | None], None] | None = None,
+        ood_guard: InputGuard | None = None,
         max_batch: int = 256,
     ) -> None:
         from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
@@ -244,8 +288,13 @@ class Pipeline:
         self.events: list[Event] = []
         self._perf = perf_counter
         self._on_inference = on_inference
-        # Sees each 50 Hz sample as the model gets it (None: invalid); log_samples uses it.
+        # Sees each 50 Hz sample as it came off the bus, before calibration (None: invalid).
         self._on_sample = on_sample
+        # Per-machine calibration (settings [calibration]): (gain, offset) per input, or None.
+        self._calibration = _calibration_pairs(config)
+        # None: the model's sidecar has no input envelope, the guard is off.
+        self.ood_guard = ood_guard
+        self.ood_active = False
         self._source_addresses = frozenset(config.bus.source_addresses)
 
         self.command_id = codec.frame_id(COMMAND_MESSAGE, config.gateway.source_address)
@@ -381,6 +430,14 @@ class Pipeline:
         if self._on_sample is not None:
             self._on_sample(sample_t, row_values if valid else None)
         if valid:
+            calibration = self._calibration
+            if calibration is not None:
+                row_values = [v * g + o for v, (g, o) in zip(row_values, calibration, strict=True)]
+            ood = False
+            if self.ood_guard is not None:
+                ood = self._guard(sample_t, row_values)
+                if ood:
+                    fault = "out_of_distribution"
             window = self.features.push(row_values)
             speed = row_values[self._speed_index]
             self._update_accel(speed)
@@ -399,6 +456,7 @@ class Pipeline:
                 row_values[self._boom_index],
                 _DIRECTIONS.get(row_values[self._direction_index], Direction.NOT_AVAILABLE),
                 t < self._bus_fault_until,
+                ood,
             )
         self.reset_inputs()
         return PreparedTick(
@@ -413,6 +471,31 @@ class Pipeline:
             Direction.NOT_AVAILABLE,
             t < self._bus_fault_until,
         )
+
+    def _guard(self, sample_t: float, row_values: list[float]) -> bool:
+        """Run the input-envelope guard on one valid sample; events on entering and leaving."""
+        assert self.ood_guard is not None
+        try:
+            verdict = self.ood_guard.step(sample_t, row_values)
+            ood = bool(verdict.ood)
+        except Exception as exc:  # a broken guard must not take the gateway down: fail safe
+            self.events.append(
+                Event(sample_t, "ood_guard_error", {"error": f"{type(exc).__name__}: {exc}"})
+            )
+            return True
+        if ood != self.ood_active:
+            self.ood_active = ood
+            if ood:
+                detail = {
+                    "signal": verdict.signal,
+                    "check": verdict.check,
+                    "value": round(float(verdict.value), 2),
+                    "limit": round(float(verdict.limit), 2),
+                }
+                self.events.append(Event(sample_t, "out_of_distribution", detail))
+            else:
+                self.events.append(Event(sample_t, "out_of_distribution_cleared", {}))
+        return ood
 
     def score_rows(self, n: int) -> np.ndarray | None:
         """Run the model over batch rows 0..n-1; None when it failed (a model fault, not a crash)."""
@@ -454,12 +537,17 @@ class Pipeline:
         """Stage 2: supervisor, strategy and the command for one prepared tick."""
         fault = prepared.fault
         valid = prepared.valid
+        ood = prepared.ood
+        # Foreign inputs are no inputs to decide on: the supervisor and the strategy see them
+        # as invalid (FaultCode.OUT_OF_DISTRIBUTION); the features window keeps filling.
+        inputs_ok = valid and not ood
         if prepared.window_row is not None and probabilities is None:
             fault = "model_fault"
+            inputs_ok = valid  # the model fault is the one to report
             probabilities = self._nan_probabilities  # the supervisor's model-fault path
         input_fault = _FAULT_CODES.get(fault or "", _FAULT_CODES["input_invalid"])
         sample_t = prepared.sample_t
-        supervised = self.supervisor.step(sample_t, probabilities, valid, input_fault)
+        supervised = self.supervisor.step(sample_t, probabilities, inputs_ok, input_fault)
         if fault is None:
             fault = _fault_name(supervised.fault)
         command = self.strategy.step(
@@ -469,10 +557,11 @@ class Pipeline:
             prepared.accel_mps2,
             prepared.boom_dp_bar,
             prepared.direction,
-            valid,
+            inputs_ok,
         )
+        phase_value = Phase.UNKNOWN if ood else int(supervised.phase)  # never a phase while OOD
         # Phase unknown is the safe state: never regenerate in it, whatever the strategy says.
-        regen = bool(command.enable) and valid and int(supervised.phase) != Phase.UNKNOWN
+        regen = bool(command.enable) and inputs_ok and phase_value != Phase.UNKNOWN
         if prepared.bus_fault:
             regen = False
             fault = fault or "bus_fault"
@@ -482,10 +571,9 @@ class Pipeline:
             )
             self._bus_fault_kind = None
 
-        phase_value = int(supervised.phase)
         phase = _PHASES[phase_value]
         label = _LABELS[phase_value]
-        confidence = float(supervised.confidence)
+        confidence = float(supervised.confidence) if phase_value == supervised.phase else 0.0
         if not math.isfinite(confidence):
             confidence = 0.0
         decision = {
@@ -498,6 +586,9 @@ class Pipeline:
         }
         ticks = self.counters.phase_ticks
         ticks[label] = ticks.get(label, 0) + 1
+        if fault is not None:
+            faults = self.counters.fault_ticks
+            faults[fault] = faults.get(fault, 0) + 1
         power = float(getattr(command, "power_limit_kw", 0.0) or 0.0) if regen else 0.0
         account = self.regen_account
         account.update(

@@ -1,7 +1,8 @@
 """Assembling a Pipeline from settings: DBC, model bundle (sidecar checked), scorer.
 
-Shared by `run`, `replay` and `demo`, so all three load and check the model the
-same way. This is the I/O edge of the pipeline (files); the pipeline itself
+Shared by `run`, `replay`, `demo` and `evaluate`, so all load and check the
+model the same way, switch on its input-envelope guard when its sidecar has
+one, and apply the settings' per-machine [calibration] inside the pipeline. This is the I/O edge of the pipeline (files); the pipeline itself
 reads nothing.
 """
 
@@ -67,14 +68,45 @@ def build_pipeline(
         raise StartupError(
             f"model {bundle.onnx_path.name}: graph window {scorer.window} != sidecar window {bundle.spec.window}"
         )
+    guard = None
+    if bundle.envelope is not None:
+        from can_gateway.core.ood import OodGuard
+
+        guard = OodGuard(bundle.envelope)
     try:
-        return Pipeline(
+        pipeline = Pipeline(
             settings,
             codec,
             scorer,
             spec=bundle.spec,
             perf_counter=time.perf_counter if metrics is not None else None,
             on_inference=metrics.observe_inference if metrics is not None else None,
+            ood_guard=guard,
         )
     except ValueError as exc:
         raise StartupError(f"model {bundle.onnx_path.name}: {exc}") from None
+    _note_startup(pipeline, settings, bundle)
+    return pipeline
+
+
+def _note_startup(pipeline: Any, settings: Settings, bundle: Any) -> None:
+    """Said once, as the pipeline's first events (replay prints them, the service logs them)."""
+    from can_gateway.pipeline import Event
+
+    if bundle.envelope is None:
+        pipeline.events.append(
+            Event(
+                0.0,
+                "ood_guard_off",
+                {"reason": f"model sidecar {bundle.sidecar_path.name} has no input_envelope"},
+            )
+        )
+    calibration = settings.calibration
+    if calibration is not None and calibration.model and calibration.model != bundle.name:
+        pipeline.events.append(
+            Event(
+                0.0,
+                "calibration_model_mismatch",
+                {"calibration_for": calibration.model, "model": bundle.name},
+            )
+        )

@@ -43,6 +43,17 @@ class Metrics:
         self.decisions = Counter(
             "can_gateway_decisions", "Decisions (50 Hz ticks), by phase", ["phase"], registry=r
         )
+        self.decision_faults = Counter(
+            "can_gateway_decision_faults",
+            "Decisions with a fault, by fault code (out_of_distribution, input_timeout, ...)",
+            ["fault"],
+            registry=r,
+        )
+        self.out_of_distribution = Gauge(
+            "can_gateway_out_of_distribution",
+            "1 while the inputs are outside the model's training envelope",
+            registry=r,
+        )
         self.inference = Histogram(
             "can_gateway_inference_seconds",
             "Model inference time per window",
@@ -89,6 +100,9 @@ class Metrics:
             self.rejected.labels(reason).inc(self._delta(f"rejected.{reason}", n))
         for phase, n in c.phase_ticks.items():
             self.decisions.labels(phase).inc(self._delta(f"phase.{phase}", n))
+        for fault, n in c.fault_ticks.items():
+            self.decision_faults.labels(fault).inc(self._delta(f"fault.{fault}", n))
+        self.out_of_distribution.set(1 if getattr(pipeline, "ood_active", False) else 0)
         account = getattr(pipeline, "regen_account", None)
         if account is not None:
             self.recovered_energy.set(account.total_energy_j)

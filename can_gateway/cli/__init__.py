@@ -48,6 +48,11 @@ COMMANDS: dict[str, tuple[str, str, str | None]] = {
         "regeneration potential over simulated Y cycles",
         None,
     ),
+    "calibrate": (
+        "can_gateway.cli.calibrate",
+        "per-machine pressure scales from an unlabelled log (a --config fragment)",
+        None,
+    ),
     "check": ("can_gateway.cli.check", "validate a DBC + signal mapping against the model", None),
     "doctor": ("can_gateway.cli.doctor", "listen to a live bus and report what is on it", None),
 }

@@ -15,6 +15,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import IO, Any
 
 HELP = "simulated machine + gateway on a virtual bus, live view; no hardware needed"
@@ -36,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
     parser.add_argument("--seed", type=int, default=7, help="simulator seed (default 7)")
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="settings TOML (e.g. a [calibration]); the bus is always the demo's virtual one",
+    )
     parser.add_argument(
         "--plain", action="store_true", help="no redrawing view: one line per phase change"
     )
@@ -134,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     import can
 
     from can_gateway.cli import CliError
-    from can_gateway.config import Settings
+    from can_gateway.config import ConfigError, load_settings
     from can_gateway.logs import configure_logging
     from can_gateway.runtime import StartupError, build_pipeline
     from can_gateway.service import GatewayService
@@ -143,16 +149,19 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise CliError("--duration must be > 0 seconds")
     channel = f"can-gateway-demo-{os.getpid()}"
-    settings = Settings.model_validate(
-        {
-            "bus": {"interface": "virtual", "channel": channel},
-            # The simulated machine is a thread of this process: when the host stalls
-            # (a shared box stalls a thread for 20-90 ms now and then, measured) the machine
-            # falls silent with it, which a real ECU would not. The demo tolerates that much;
-            # `run` keeps the 60 ms that a real bus needs.
-            "gateway": {"input_timeout_s": DEMO_INPUT_TIMEOUT_S},
-        }
-    )
+    overrides = {
+        "bus": {"interface": "virtual", "channel": channel},
+        # The simulated machine is a thread of this process: when the host stalls
+        # (a shared box stalls a thread for 20-90 ms now and then, measured) the machine
+        # falls silent with it, which a real ECU would not. The demo tolerates that much;
+        # `run` keeps the 60 ms that a real bus needs.
+        "gateway": {"input_timeout_s": DEMO_INPUT_TIMEOUT_S},
+    }
+    try:
+        # Only the file: the service's CAN_GATEWAY_* environment is not the demo's.
+        settings = load_settings(args.config, environ={}, overrides=overrides)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
     try:
         pipeline = build_pipeline(settings, args.model)
     except StartupError as exc:

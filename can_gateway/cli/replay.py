@@ -339,6 +339,13 @@ def print_summary(pipeline: Any, stats: ReplayStats, stream: IO[str]) -> None:
         for name, n in sorted(c.phase_ticks.items(), key=lambda kv: -kv[1])
     ]
     print("time per phase: " + ", ".join(parts), file=stream)
+    if getattr(pipeline, "ood_guard", None) is not None:
+        ood = c.out_of_distribution
+        print(
+            f"out of distribution: {ood} decisions ({100 * ood / total:.1f} %), "
+            "phase unknown and no regeneration while so",
+            file=stream,
+        )
     speed = stats.log_s / stats.wall_s if stats.wall_s > 0 else float("inf")
     print(
         f"log {stats.log_s:.1f} s replayed in {stats.wall_s:.2f} s: {speed:.0f}x real time",

@@ -262,7 +262,13 @@ def _run_single(args: argparse.Namespace, data: DataConfig, cache_dir: Path, epo
         }
     name = args.name or f"{args.arch}_w{args.window}"
     ckpt_path = save_checkpoint(
-        args.out / f"{name}.ckpt", res.model, mcfg, split.spec, training, metrics
+        args.out / f"{name}.ckpt",
+        res.model,
+        mcfg,
+        split.spec,
+        training,
+        metrics,
+        input_envelope=split.input_envelope,
     )
     out = {
         "checkpoint": str(ckpt_path),

@@ -16,7 +16,10 @@ never by random windows (neighbouring windows at 50 Hz are near copies):
 
 A window belongs to a split only if its first and last samples do (windows that
 straddle a train/validation cycle boundary are dropped, so no sample is shared).
-Normalisation statistics come from the training cycles' samples only.
+Normalisation statistics come from the training cycles' samples only. The
+input envelope (can_gateway.core.ood, the sidecar's `input_envelope`) comes
+from the whole pool (train + validation: the data the model was fitted and
+selected on), as one continuous recording; `training_envelope` computes it.
 
 Simulated recordings are cached as .npz (keyed by the data configuration), so
 the matrix simulates once.
@@ -224,6 +227,14 @@ class SplitData:
     val: WindowSet
     tests: dict[str, WindowSet]
     description: dict[str, Any] = field(default_factory=dict)
+    input_envelope: dict[str, Any] = field(default_factory=dict)  # training_envelope(pool)
+
+
+def training_envelope(rec: Recording, source: str = "training pool") -> dict[str, Any]:
+    """The sidecar's `input_envelope` for a model trained on the physical signals of `rec`."""
+    from can_gateway.core.ood import fit_envelope
+
+    return fit_envelope(rec.signals, t=rec.t, source=source)
 
 
 def split_cycles(
@@ -307,7 +318,19 @@ def build_split(
     description["class_shares_train"] = dict(
         zip(("travel", "loading", "unloading"), train.class_shares(), strict=True)
     )
-    return SplitData(spec=spec, train=train, val=val, tests=tests, description=description)
+    envelope = training_envelope(
+        pool,
+        f"pool: {cfg.pool_cycles} cycles, seed {cfg.seed}, drivers {', '.join(cfg.train_drivers)}"
+        f" (simulator {description['simulator_fingerprint']})",
+    )
+    return SplitData(
+        spec=spec,
+        train=train,
+        val=val,
+        tests=tests,
+        description=description,
+        input_envelope=envelope,
+    )
 
 
 def recording_span_s(recs: Sequence[Recording]) -> float:

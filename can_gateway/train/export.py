@@ -38,7 +38,9 @@ def save_checkpoint(
     spec: FeatureSpec,
     training: dict[str, Any],
     metrics: dict[str, Any],
+    input_envelope: dict[str, Any] | None = None,
 ) -> Path:
+    """`input_envelope`: SplitData.input_envelope (dataset.training_envelope); export copies it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(
         {
@@ -48,6 +50,7 @@ def save_checkpoint(
             "feature_spec": spec.to_dict(),
             "training": training,
             "metrics": metrics,
+            "input_envelope": input_envelope,
         },
         path,
     )
@@ -182,6 +185,7 @@ def export_bundle(checkpoint: Path, out: Path, name: str | None = None) -> dict[
         training=ckpt.get("training", {}),
         metrics=ckpt.get("metrics", {}),
         dynamic_time_axis=cfg.arch != "dnn",
+        input_envelope=ckpt.get("input_envelope"),
     )
     sidecar["torchscript_file"] = pt_path.name
     sidecar_path = write_sidecar(onnx_path, sidecar)

@@ -123,7 +123,15 @@ def run_job(job: Job, progress: bool = True) -> dict[str, Any]:
     metrics, preds = evaluate_tests(res.model, data)
     training = res.record(data.description)
     runs = Path(job.runs_dir)
-    ckpt = save_checkpoint(runs / f"{job.name}.ckpt", res.model, mcfg, data.spec, training, metrics)
+    ckpt = save_checkpoint(
+        runs / f"{job.name}.ckpt",
+        res.model,
+        mcfg,
+        data.spec,
+        training,
+        metrics,
+        input_envelope=data.input_envelope,
+    )
     arrays: dict[str, Any] = {f"{k}.pred": v for k, v in preds.items()}
     for k, ws in data.tests.items():
         arrays[f"{k}.y"], arrays[f"{k}.t"] = ws.y, ws.t

@@ -1,0 +1,250 @@
+"""Per-machine calibration: a machine's own signal scales from an unlabelled log.
+
+What belongs here: turning a recorded log (as the 50 Hz samples the gateway
+sees, can_gateway.log_samples) into per-signal gain and offset that map this
+machine's readings onto the model's training reference (the working-time
+quantiles in its sidecar's `input_envelope`, can_gateway.core.ood), and the
+TOML `[calibration]` fragment that `run`, `replay`, `demo` and `evaluate` take
+with `--config`. No labels, no model run, no torch.
+
+The fit, per pressure: the machine's quantiles (5, 10, 25, 50, 75, 90, 95 %)
+over working time (core.ood.working_mask: scale-free, so a 3x machine has the
+same working time) against the reference's, a least-squares line
+reference = gain * machine + offset. Quantiles that sit on a pile-up at the
+log's extreme value (a signal clipped at its DBC range, as a machine with 3x
+pressures is at +-400 bar) are left out: they say where the bus clips, not what
+the machine does. The direction selector is never calibrated (an enum) and the
+speed is not (km/h is universal; a wrong speed gain is a sensor fault, which a
+comment in the fragment points at when the speed distribution differs).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from can_gateway.config import Settings
+from can_gateway.core.ood import PRESSURE_SIGNALS, InputEnvelope, working_mask
+from can_gateway.core.signals import INPUT_SIGNALS, INPUT_UNITS, MACHINE_MESSAGES
+
+MIN_WORKING_S = 120.0  # a few Y cycles: less says too little about a machine's scales
+MIN_QUANTILES = 3  # usable quantile pairs a line needs (two would fit anything exactly)
+SATURATION_SHARE = 0.002  # this share of samples on the extreme value: the signal is clipped
+GAIN_BOUNDS = (0.1, 10.0)  # as settings [calibration] allows
+OFFSET_BOUND = 200.0
+
+
+class CalibrationError(ValueError):
+    """The log cannot calibrate this model; the message is one line for the user."""
+
+
+@dataclass(frozen=True)
+class SignalFit:
+    name: str
+    gain: float
+    offset: float
+    used: tuple[float, ...]  # quantile levels the line was fitted on
+    dropped: tuple[float, ...]  # left out: on a clipped extreme
+    residual: float  # RMS of the fit at the used quantiles, in the signal's unit
+
+
+@dataclass(frozen=True)
+class Calibration:
+    log: Path
+    model: str
+    frames: int
+    valid_samples: int
+    working_samples: int
+    period_s: float
+    fits: tuple[SignalFit, ...]
+    speed_note: str
+
+    def to_toml(self) -> str:
+        working_s = self.working_samples * self.period_s
+        lines = [
+            "# Per-machine calibration made by `can-gateway calibrate` (settings [calibration]).",
+            f"# log: {self.log} ({self.frames} frames, {self.valid_samples} valid 50 Hz samples,",
+            f"#      {self.working_samples} of them working time = {working_s:.0f} s)",
+            f"# model: {self.model} (reference: the working-time quantiles of its sidecar's input_envelope)",
+            "# value the model sees = gain * value on the bus + offset (offset in the signal's unit)",
+            f"# {self.speed_note}",
+            "# DirectionSelector is never calibrated.",
+            "",
+            "[calibration]",
+            f"model = {_toml_string(self.model)}",
+            f"source = {_toml_string(str(self.log))}",
+        ]
+        for fit in self.fits:
+            unit = INPUT_UNITS[fit.name]
+            dropped = f"; dropped {_levels(fit.dropped)} (clipped extreme)" if fit.dropped else ""
+            lines += [
+                "",
+                f"[calibration.{fit.name}]",
+                f"# fitted on quantiles {_levels(fit.used)}{dropped}; residual {fit.residual:.2f} {unit}",
+                f"gain = {fit.gain:.6g}",
+                f"offset = {fit.offset:.4g}",
+            ]
+        return "\n".join(lines) + "\n"
+
+
+def _levels(levels: tuple[float, ...]) -> str:
+    return ", ".join(f"{100 * q:g} %" for q in levels)
+
+
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def fit_signal(
+    name: str,
+    values: npt.NDArray[np.float64],
+    levels: tuple[float, ...],
+    reference: tuple[float, ...],
+) -> SignalFit:
+    """reference ~ gain * machine + offset over the machine's quantiles of `values` (module docs)."""
+    if len(values) == 0:
+        raise CalibrationError(f"{name}: no working samples")
+    machine = np.quantile(values, levels)
+    top, bottom = float(values.max()), float(values.min())
+    tol = 1e-6 * max(1.0, abs(top), abs(bottom))
+    clipped_top = np.mean(values >= top - tol) >= SATURATION_SHARE
+    clipped_bottom = np.mean(values <= bottom + tol) >= SATURATION_SHARE
+    keep = np.ones(len(levels), dtype=bool)
+    if clipped_top:
+        keep &= machine < top - tol
+    if clipped_bottom:
+        keep &= machine > bottom + tol
+    used = tuple(q for q, k in zip(levels, keep, strict=True) if k)
+    dropped = tuple(q for q, k in zip(levels, keep, strict=True) if not k)
+    m = machine[keep]
+    r = np.asarray(reference, dtype=np.float64)[keep]
+    if len(m) < MIN_QUANTILES or float(np.ptp(m)) <= tol:
+        raise CalibrationError(
+            f"{name}: too little spread left over working time to fit a scale"
+            f" ({len(m)} usable quantiles{', the rest clipped' if dropped else ''})"
+        )
+    gain, offset = (float(v) for v in np.polyfit(m, r, 1))
+    residual = float(np.sqrt(np.mean((gain * m + offset - r) ** 2)))
+    if not GAIN_BOUNDS[0] <= gain <= GAIN_BOUNDS[1]:
+        raise CalibrationError(
+            f"{name}: fitted gain {gain:.3g} is outside {GAIN_BOUNDS[0]}..{GAIN_BOUNDS[1]}:"
+            " not the same kind of signal as the model was trained on"
+        )
+    if not abs(offset) <= OFFSET_BOUND:
+        raise CalibrationError(
+            f"{name}: fitted offset {offset:.3g} {INPUT_UNITS[name]} is beyond +-{OFFSET_BOUND:g}"
+        )
+    return SignalFit(name, gain, offset, used, dropped, residual)
+
+
+def calibrate_samples(
+    signals: npt.ArrayLike,
+    valid: npt.ArrayLike,
+    envelope: InputEnvelope,
+    *,
+    period_s: float,
+) -> tuple[tuple[SignalFit, ...], int, str]:
+    """(pressure fits, working samples, a note on the speed) for one log's samples."""
+    x = np.asarray(signals, dtype=np.float64)
+    ok = np.asarray(valid, dtype=bool)
+    working = working_mask(x, ok, definition=envelope.working, period_s=period_s)
+    n_working = int(working.sum())
+    if n_working * period_s < MIN_WORKING_S:
+        raise CalibrationError(
+            f"too little working time: {n_working * period_s:.0f} s (machine moving or hydraulics"
+            f" active), calibrate needs at least {MIN_WORKING_S:.0f} s"
+        )
+    levels = envelope.reference_quantiles
+    fits = []
+    for name in PRESSURE_SIGNALS:
+        if name not in envelope.reference:
+            raise CalibrationError(f"the model's input_envelope has no reference for {name}")
+        column = x[working, INPUT_SIGNALS.index(name)]
+        fits.append(fit_signal(name, column, levels, envelope.reference[name]))
+    return tuple(fits), n_working, _speed_note(x[working], envelope)
+
+
+def _speed_note(working: npt.NDArray[np.float64], envelope: InputEnvelope) -> str:
+    ref = envelope.reference.get("VehicleSpeed")
+    if ref is None:
+        return "VehicleSpeed not calibrated (km/h is universal)."
+    levels = envelope.reference_quantiles
+    hi = levels.index(0.9) if 0.9 in levels else len(levels) - 1
+    lo = levels.index(0.1) if 0.1 in levels else 0
+    speed = working[:, INPUT_SIGNALS.index("VehicleSpeed")]
+    q_lo, q_hi = (float(v) for v in np.quantile(speed, [levels[lo], levels[hi]]))
+    spread, trained = q_hi - q_lo, ref[hi] - ref[lo]
+    note = (
+        f"VehicleSpeed not calibrated (km/h is universal): working-time {100 * levels[lo]:g}-"
+        f"{100 * levels[hi]:g} % spread {spread:.1f} km/h here, {trained:.1f} km/h in training"
+    )
+    if trained > 0 and not 0.5 <= spread / trained <= 2.0:
+        note += "; check the speed sensor's scaling"
+    return note + "."
+
+
+def _messages_seen(log: Path, settings: Settings) -> set[str]:
+    """Machine messages with at least one frame that decodes (only on the error path)."""
+    from can_gateway.adapters.codec import Codec, Decoded
+    from can_gateway.adapters.logfile import LogFormatError, read_frames
+
+    codec = Codec(settings.gateway.dbc)
+    seen: set[str] = set()
+    try:
+        for _t, can_id, data, is_extended, is_remote, is_error in read_frames(log):
+            if is_error:
+                continue
+            result = codec.decode(can_id, data, is_extended=is_extended, is_remote=is_remote)
+            if isinstance(result, Decoded):
+                seen.add(result.message)
+                if seen >= set(MACHINE_MESSAGES):
+                    break
+    except LogFormatError:
+        pass
+    return seen
+
+
+def calibrate_log(
+    log: str | Path, envelope: InputEnvelope, model: str, settings: Settings
+) -> Calibration:
+    """Read `log` through the gateway's input path and fit the calibration; CalibrationError if not."""
+    from can_gateway.log_samples import LogSamplesError, read_log_samples
+
+    path = Path(log)
+    try:
+        samples = read_log_samples(path, settings)
+    except LogSamplesError as exc:
+        raise CalibrationError(str(exc)) from None
+    period = settings.gateway.tick_period_s
+    n_valid = int(samples.valid.sum())
+    if n_valid == 0:
+        if settings.mapping is None:
+            missing = sorted(set(MACHINE_MESSAGES) - _messages_seen(path, settings))
+            if missing:
+                raise CalibrationError(
+                    f"{path}: no valid samples: the log has no {' and no '.join(missing)} frames"
+                    " (both machine messages are needed)"
+                )
+        raise CalibrationError(
+            f"{path}: no valid samples in {samples.frames} frames"
+            f" (rejected: {dict(sorted(samples.rejected.items())) or 'none'})"
+        )
+    fits, n_working, speed_note = calibrate_samples(
+        samples.signals, samples.valid, envelope, period_s=period
+    )
+    for fit in fits:
+        assert math.isfinite(fit.gain) and math.isfinite(fit.offset)
+    return Calibration(
+        log=path,
+        model=model,
+        frames=samples.frames,
+        valid_samples=n_valid,
+        working_samples=n_working,
+        period_s=period,
+        fits=fits,
+        speed_note=speed_note,
+    )
