@@ -9,8 +9,13 @@ with `--config`. No labels, no model run, no torch.
 
 The fit, per pressure: the machine's quantiles (5, 10, 25, 50, 75, 90, 95 %)
 over working time (core.ood.working_mask: scale-free, so a 3x machine has the
-same working time) against the reference's, a least-squares line
-reference = gain * machine + offset. Quantiles that sit on a pile-up at the
+same working time) against the reference's, a least-squares line through the
+origin, reference = gain * machine. The offset is written as 0: the pressures
+are differences with a physical zero, and working-time quantiles do not
+identify a sensor offset of a few bar (on simulated machines of the trained
+envelope (design seeds) a free line put ~8 bar of spurious offset on the drive pressure,
+from the site and driver mix alone, and cost accuracy); such offsets are inside
+the envelope anyway, and a known one can be set by hand. Quantiles that sit on a pile-up at the
 log's extreme value (a signal clipped at its DBC range, as a machine with 3x
 pressures is at +-400 bar) are left out: they say where the bus clips, not what
 the machine does. The direction selector is never calibrated (an enum) and the
@@ -86,7 +91,7 @@ class Calibration:
                 f"[calibration.{fit.name}]",
                 f"# fitted on quantiles {_levels(fit.used)}{dropped}; residual {fit.residual:.2f} {unit}",
                 f"gain = {fit.gain:.6g}",
-                f"offset = {fit.offset:.4g}",
+                f"offset = {fit.offset:.4g}  # not fitted (module docs of can_gateway.calibration)",
             ]
         return "\n".join(lines) + "\n"
 
@@ -127,7 +132,8 @@ def fit_signal(
             f"{name}: too little spread left over working time to fit a scale"
             f" ({len(m)} usable quantiles{', the rest clipped' if dropped else ''})"
         )
-    gain, offset = (float(v) for v in np.polyfit(m, r, 1))
+    gain = float(np.dot(m, r) / np.dot(m, m))
+    offset = 0.0
     residual = float(np.sqrt(np.mean((gain * m + offset - r) ** 2)))
     if not GAIN_BOUNDS[0] <= gain <= GAIN_BOUNDS[1]:
         raise CalibrationError(

@@ -74,3 +74,43 @@ def test_run_with_a_wrong_setting_prints_one_line_and_exits_2(tmp_path, capsys):
 def test_missing_config_file_is_one_line(tmp_path, capsys):
     assert main(["run", "--config", str(tmp_path / "nope.toml")]) == 2
     assert "config file not found" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- calibration
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        ("[calibration.BoomCylPressureDiff]\ngain = 20\n", "calibration.BoomCylPressureDiff.gain"),
+        (
+            "[calibration.BoomCylPressureDiff]\ngain = 0.05\n",
+            "calibration.BoomCylPressureDiff.gain",
+        ),
+        (
+            "[calibration.BoomCylPressureDiff]\noffset = 500\n",
+            "calibration.BoomCylPressureDiff.offset",
+        ),
+        ("[calibration.BoomCylPressureDiff]\ngian = 2\n", "unknown setting"),
+        ("[calibration.DirectionSelector]\ngain = 2\n", "DirectionSelector is an enum"),
+        ("[calibration]\nBoomPressure = {gain = 2}\n", "unknown setting"),
+    ],
+)
+def test_calibration_settings_are_checked_in_one_line(tmp_path, body, expected) -> None:
+    from can_gateway.config import ConfigError, load_settings
+
+    path = tmp_path / "machine.toml"
+    path.write_text(body)
+    with pytest.raises(ConfigError) as info:
+        load_settings(path, environ={})
+    assert expected in str(info.value) and "\n" not in str(info.value)
+
+
+def test_calibration_settings_give_gain_and_offset_per_signal(tmp_path) -> None:
+    from can_gateway.config import load_settings
+
+    path = tmp_path / "machine.toml"
+    path.write_text(
+        '[calibration]\nmodel = "m"\n[calibration.BoomCylPressureDiff]\ngain = 0.5\noffset = -2\n'
+    )
+    calibration = load_settings(path, environ={}).calibration
+    assert calibration is not None and calibration.model == "m"
+    assert calibration.pairs() == {"BoomCylPressureDiff": (0.5, -2.0)}

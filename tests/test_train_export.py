@@ -108,3 +108,21 @@ def test_crdnn_onnx_accepts_other_batch_sizes_and_window_lengths(tmp_path: Path)
         with torch.no_grad():
             ref = WithSoftmax(model)(torch.from_numpy(x)).numpy()
         assert np.abs(scorer.predict(x) - ref).max() <= 1e-5
+
+
+def test_export_writes_the_training_envelope_into_the_sidecar(tmp_path: Path) -> None:
+    from can_gateway.core.ood import fit_envelope
+    from can_gateway.sim import simulate
+
+    cfg = ModelConfig(arch="dnn", window=25)
+    model = build_model(cfg).eval()
+    train = simulate(3, 17)
+    envelope = fit_envelope(train.signals, t=train.t, source="test pool")
+    ckpt = save_checkpoint(
+        tmp_path / "m.ckpt", model, cfg, _spec(25), {}, {}, input_envelope=envelope
+    )
+    paths = export_bundle(ckpt, tmp_path / "m")
+    assert json.loads(paths["sidecar"].read_text())["input_envelope"] == envelope
+    bundle = load_model_bundle(paths["onnx"])
+    assert bundle.envelope is not None
+    assert bundle.envelope.level_limits == envelope["levels"]["limit"]

@@ -106,3 +106,15 @@ def test_early_stopping_restores_the_best_epoch(recordings, tmp_path: Path) -> N
     assert len(res.history) < 30 and "early stop" in res.stop_reason
     best = min(res.history, key=lambda h: h["val_cost"])
     assert res.best_epoch == best["epoch"]
+
+
+def test_the_split_carries_the_envelope_of_its_training_pool(recordings) -> None:  # type: ignore[no-untyped-def]
+    from can_gateway.core.ood import InputEnvelope
+
+    data = build_split(recordings, CFG, window=9)
+    envelope = InputEnvelope.from_dict(data.input_envelope)
+    assert data.input_envelope["fitted_on"]["samples"] == len(recordings.pool)
+    from can_gateway.core.signals import INPUT_SIGNALS
+
+    boom = np.abs(recordings.pool.signals[:, INPUT_SIGNALS.index("BoomCylPressureDiff")])
+    assert envelope.level_limits["BoomCylPressureDiff"] > np.quantile(boom, 0.99)
