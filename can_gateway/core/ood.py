@@ -216,7 +216,7 @@ class InputEnvelope:
 
 def _levels(x: FloatArray, t: FloatArray, tau_s: float, prefilter_tau_s: float) -> FloatArray:
     """The guard's level statistic over a recording, sample by sample (same code as OodGuard)."""
-    tracker = _LevelTracker(x.shape[1], tau_s, prefilter_tau_s)
+    tracker = _LevelTracker(range(x.shape[1]), tau_s, prefilter_tau_s)
     out = np.empty_like(x)
     for i in range(len(x)):
         out[i] = tracker.step(float(t[i]), x[i].tolist())
@@ -305,14 +305,22 @@ def fit_envelope(
 
 # --------------------------------------------------------------------------- guard
 class _LevelTracker:
-    """Per signal: a low-pass (against spikes) and a decaying peak of its magnitude; O(1) a step."""
+    """Per signal: a low-pass (against spikes) and a decaying peak of its magnitude; O(1) a step.
+
+    Reads the columns `index` of each full sample row. The per-step factors are
+    recomputed only when the sample spacing changes (at 50 Hz: once).
+    """
 
     GAP_S: Final = 1.0  # a longer silence restarts the low-pass (its history is stale)
 
-    def __init__(self, n: int, tau_s: float, prefilter_tau_s: float) -> None:
-        self.n = n
+    def __init__(self, index: Sequence[int], tau_s: float, prefilter_tau_s: float) -> None:
+        self.index = tuple(index)
+        self.n = len(self.index)
         self.tau_s = tau_s
         self.prefilter_tau_s = prefilter_tau_s
+        self._dt = -1.0
+        self._alpha = 0.0
+        self._decay = 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -320,26 +328,35 @@ class _LevelTracker:
         self.filtered = [0.0] * self.n
         self.level = [0.0] * self.n
 
-    def step(self, t: float, values: Sequence[float]) -> list[float]:
+    def step(self, t: float, row: Sequence[float]) -> list[float]:
         last = self.last_t
-        if last is None or not t >= last:
-            self.filtered = list(values)
-            self.level = [abs(v) for v in values]
-        else:
-            dt = t - last
-            if dt > self.GAP_S:
-                self.filtered = list(values)
-            else:
-                a = dt / (self.prefilter_tau_s + dt) if dt > 0 else 0.0
-                self.filtered = [
-                    f + a * (v - f) for f, v in zip(self.filtered, values, strict=True)
-                ]
-            decay = math.exp(-dt / self.tau_s)
-            self.level = [
-                max(abs(f), lv * decay) for f, lv in zip(self.filtered, self.level, strict=True)
-            ]
         self.last_t = t
-        return self.level
+        filtered, level = self.filtered, self.level
+        if last is None or not t >= last or t - last > self.GAP_S:
+            # Start (or time went back): the level is the sample. After a gap: the low-pass
+            # restarts and the peak decays over the gap.
+            decay = 0.0 if last is None or not t >= last else math.exp(-(t - last) / self.tau_s)
+            for j, i in enumerate(self.index):
+                v = row[i]
+                filtered[j] = v
+                m = v if v >= 0.0 else -v
+                d = level[j] * decay
+                level[j] = m if m > d else d
+            return level
+        dt = t - last
+        if abs(dt - self._dt) > 1e-9:
+            self._dt = dt
+            self._alpha = dt / (self.prefilter_tau_s + dt) if dt > 0 else 0.0
+            self._decay = math.exp(-dt / self.tau_s)
+        a, decay = self._alpha, self._decay
+        for j, i in enumerate(self.index):
+            f = filtered[j]
+            f += a * (row[i] - f)
+            filtered[j] = f
+            m = f if f >= 0.0 else -f
+            d = level[j] * decay
+            level[j] = m if m > d else d
+        return level
 
 
 class OodState(NamedTuple):
@@ -372,7 +389,7 @@ class OodGuard:
         self._level_idx = [INPUT_SIGNALS.index(n) for n in self._level_names]
         self._level_limits = [envelope.level_limits[n] for n in self._level_names]
         self._tracker = _LevelTracker(
-            len(self._level_idx), envelope.level_tau_s, envelope.level_prefilter_tau_s
+            self._level_idx, envelope.level_tau_s, envelope.level_prefilter_tau_s
         )
         self._enter_s = envelope.enter_s - 1e-9
         self._exit_s = envelope.exit_s - 1e-9
@@ -417,7 +434,7 @@ class OodGuard:
             if not lo <= v <= hi:
                 found = OodState(True, name, "range", float(v), hi if v > hi else lo)
                 break
-        levels = self._tracker.step(t, [values[i] for i in self._level_idx])
+        levels = self._tracker.step(t, values)
         if found is None:
             for j, limit in enumerate(self._level_limits):
                 if levels[j] > limit:
