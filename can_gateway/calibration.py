@@ -18,7 +18,16 @@ from the site and driver mix alone, and cost accuracy); such offsets are inside
 the envelope anyway, and a known one can be set by hand. Quantiles that sit on a pile-up at the
 log's extreme value (a signal clipped at its DBC range, as a machine with 3x
 pressures is at +-400 bar) are left out: they say where the bus clips, not what
-the machine does. The direction selector is never calibrated (an enum) and the
+the machine does.
+
+The drive circuit pressure takes the gain of the working hydraulics (the
+geometric mean of the bucket and boom gains) rather than its own: it depends on
+the site (rolling resistance 0.01-0.3 in the simulator) and on how hard the
+driver pushes as much as on the machine, so its quantiles do not separate a
+machine's scale from a site's (on the design seeds its own fit of a 3x machine
+came out 0.55-1.47x the true gain, the bucket and boom fits within 0.99-1.11x).
+Its own fit is written beside it as a comment, so an integrator sees a drive
+sensor that is scaled apart from the others. The direction selector is never calibrated (an enum) and the
 speed is not (km/h is universal; a wrong speed gain is a sensor fault, which a
 comment in the fragment points at when the speed distribution differs).
 """
@@ -26,19 +35,20 @@ comment in the fragment points at when the speed distribution differs).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from can_gateway.config import Settings
-from can_gateway.core.ood import PRESSURE_SIGNALS, InputEnvelope, working_mask
+from can_gateway.core.ood import HYDRAULIC_SIGNALS, PRESSURE_SIGNALS, InputEnvelope, working_mask
 from can_gateway.core.signals import INPUT_SIGNALS, INPUT_UNITS, MACHINE_MESSAGES
 
 MIN_WORKING_S = 120.0  # a few Y cycles: less says too little about a machine's scales
 MIN_QUANTILES = 3  # usable quantile pairs a line needs (two would fit anything exactly)
 SATURATION_SHARE = 0.002  # this share of samples on the extreme value: the signal is clipped
+DRIVE = "DriveCircuitPressureDiff"  # takes the hydraulics' gain (module docs)
 GAIN_BOUNDS = (0.1, 10.0)  # as settings [calibration] allows
 OFFSET_BOUND = 200.0
 
@@ -55,6 +65,7 @@ class SignalFit:
     used: tuple[float, ...]  # quantile levels the line was fitted on
     dropped: tuple[float, ...]  # left out: on a clipped extreme
     residual: float  # RMS of the fit at the used quantiles, in the signal's unit
+    own_gain: float | None = None  # set when `gain` is not this signal's own fit
 
 
 @dataclass(frozen=True)
@@ -86,9 +97,13 @@ class Calibration:
         for fit in self.fits:
             unit = INPUT_UNITS[fit.name]
             dropped = f"; dropped {_levels(fit.dropped)} (clipped extreme)" if fit.dropped else ""
+            lines += ["", f"[calibration.{fit.name}]"]
+            if fit.own_gain is not None:
+                lines.append(
+                    f"# gain of the working hydraulics (bucket, boom); its own fit: {fit.own_gain:.4g}"
+                    " (the drive pressure follows the site as much as the machine)"
+                )
             lines += [
-                "",
-                f"[calibration.{fit.name}]",
                 f"# fitted on quantiles {_levels(fit.used)}{dropped}; residual {fit.residual:.2f} {unit}",
                 f"gain = {fit.gain:.6g}",
                 f"offset = {fit.offset:.4g}  # not fitted (module docs of can_gateway.calibration)",
@@ -171,6 +186,12 @@ def calibrate_samples(
             raise CalibrationError(f"the model's input_envelope has no reference for {name}")
         column = x[working, INPUT_SIGNALS.index(name)]
         fits.append(fit_signal(name, column, levels, envelope.reference[name]))
+    by_name = {fit.name: fit for fit in fits}
+    hydraulics = [by_name[n].gain for n in HYDRAULIC_SIGNALS]
+    shared = float(np.exp(np.mean(np.log(hydraulics))))
+    drive = by_name[DRIVE]
+    by_name[DRIVE] = replace(drive, gain=shared, own_gain=drive.gain)
+    fits = [by_name[n] for n in PRESSURE_SIGNALS]
     return tuple(fits), n_working, _speed_note(x[working], envelope)
 
 
