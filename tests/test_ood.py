@@ -173,7 +173,7 @@ def test_property_a_pressure_beyond_its_limit_is_flagged(data, name, factor, lea
 def test_property_hysteresis_no_flicker(data, spike_samples) -> None:
     env = _env()
     drawn = data.draw(st.lists(_inside(env), min_size=1, max_size=40))
-    inside = [drawn[k % len(drawn)] for k in range(400)]
+    inside = [drawn[k % len(drawn)] for k in range(300 + round(env.exit_s / P))]
     name = "BoomCylPressureDiff"
     lo, hi = env.ranges[name]
     guard = OodGuard(env)

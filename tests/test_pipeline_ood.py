@@ -96,10 +96,10 @@ def test_foreign_inputs_give_the_ood_fault_in_the_decision_and_the_command(
 
 
 def test_the_window_keeps_filling_while_ood_and_phases_return_after(model_with_envelope) -> None:
-    sig, _ = cycle_signals(cycles=12, seed=6)
-    n = len(sig) // 12  # one 10.5 s cycle
-    # 2 cycles in the envelope, 2 with 3x pressures, 8 in the envelope: the level (60 s decay)
-    # falls from 3x these peaks back under its limit within about 45 s
+    sig, _ = cycle_signals(cycles=14, seed=6)
+    n = len(sig) // 14  # one 10.5 s cycle
+    # 2 cycles in the envelope, 2 with 3x pressures, 10 in the envelope: the level (60 s decay)
+    # falls from 3x these peaks back under its limit within about 45 s, then 15 s exit_s
     mixed = np.concatenate([sig[: 2 * n], scaled(sig[2 * n : 4 * n], 3.0), sig[4 * n :]])
     pipeline = build_pipeline(Settings(), model_with_envelope)
     decisions, _ = run(pipeline, mixed)
@@ -111,7 +111,7 @@ def test_the_window_keeps_filling_while_ood_and_phases_return_after(model_with_e
     assert np.mean([d["raw_phase"] != "unknown" for d in ood]) > 0.8
     faults = [d["fault"] for d in decisions]
     last = len(faults) - 1 - faults[::-1].index("out_of_distribution")
-    assert last < 10 * n  # cleared within the clean tail
+    assert last < 12 * n  # cleared within the clean tail
     assert any(d["phase"] != "unknown" for d in decisions[last + 1 :])
 
 

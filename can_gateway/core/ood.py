@@ -23,9 +23,13 @@ The envelope has three parts:
 - reference: quantiles (5..95 %) of each signal over working time, which
   `can-gateway calibrate` maps a machine's own quantiles onto.
 
-Hysteresis: the guard enters out-of-distribution after `enter_s` of
+Hysteresis: the guard enters out-of-distribution after `enter_s` (0.1 s) of
 continuous evidence (any range or level check failing) and leaves it after
-`exit_s` without any. The decaying level adds its own slow hold.
+`exit_s` (15 s) without any. The long exit bridges the unloaded leg of a Y
+cycle, where a machine with 3x pressures has its level dip under the limit
+for 3-30 s (design seeds: with 3 s it left and re-entered once a cycle, with
+15 s two to eight times in 30 cycles); a machine inside the envelope never
+enters, so it costs nothing there. The decaying level adds its own slow hold.
 
 Working time (no labels, no pressure scale): the machine moves
 (|speed| >= 0.5 km/h), or its hydraulics are active: bucket or boom pressure
@@ -132,7 +136,7 @@ class EnvelopeConfig:
     level_quantile: float = 0.999
     level_margin: float = 1.4
     enter_s: float = 0.1
-    exit_s: float = 3.0
+    exit_s: float = 15.0
     working: WorkingDefinition = field(default_factory=WorkingDefinition)
 
 
