@@ -35,6 +35,11 @@ COMMANDS: dict[str, tuple[str, str, str | None]] = {
         "train the CRDNN / DNN models (needs the train extra)",
         "train",
     ),
+    "adapt": (
+        "can_gateway.cli.adapt",
+        "fine-tune a model on your labelled logs (needs the train extra)",
+        "train",
+    ),
     "export": ("can_gateway.cli.export", "export a trained model to ONNX and TorchScript", "train"),
     "evaluate": ("can_gateway.cli.evaluate", "score a simulate output with an ONNX model", None),
     "bench": ("can_gateway.cli.bench", "benchmarks: simulation, replay, latency", None),

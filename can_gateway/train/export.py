@@ -9,6 +9,7 @@ kernel; the DNN's flatten fixes its window).
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -162,8 +163,17 @@ def export_torchscript(model: nn.Module, cfg: ModelConfig, path: Path) -> Path:
     return path
 
 
-def export_bundle(checkpoint: Path, out: Path, name: str | None = None) -> dict[str, Path]:
-    """checkpoint -> OUT.onnx, OUT.pt and OUT.onnx.json (OUT may be a directory, then NAME is used)."""
+def export_bundle(
+    checkpoint: Path,
+    out: Path,
+    name: str | None = None,
+    sidecar_extra: Mapping[str, Any] | None = None,
+) -> dict[str, Path]:
+    """checkpoint -> OUT.onnx, OUT.pt and OUT.onnx.json (OUT may be a directory, then NAME is used).
+
+    `sidecar_extra`: keys added to the sidecar beside the standard ones (adapt's
+    input envelope of the machine's data, for one); a standard key is not replaced.
+    """
     model, cfg, spec, ckpt = load_checkpoint(checkpoint)
     if out.is_dir() or str(out).endswith("/"):
         out = out / (name or checkpoint.stem)
@@ -184,5 +194,9 @@ def export_bundle(checkpoint: Path, out: Path, name: str | None = None) -> dict[
         dynamic_time_axis=cfg.arch != "dnn",
     )
     sidecar["torchscript_file"] = pt_path.name
+    for key, value in (sidecar_extra or {}).items():
+        if key in sidecar:
+            raise ValueError(f"sidecar key {key!r} is the exporter's own")
+        sidecar[key] = value
     sidecar_path = write_sidecar(onnx_path, sidecar)
     return {"onnx": onnx_path, "torchscript": pt_path, "sidecar": sidecar_path}

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -95,6 +96,14 @@ def _cost(
     return total / n if n else math.nan
 
 
+def validation_cost(
+    model: nn.Module, data: WindowSet, class_weights: tuple[float, float, float], stride: int = 2
+) -> float:
+    """The weighted cross-entropy early stopping watches, for a model outside a training run."""
+    loss_fn = nn.CrossEntropyLoss(weight=torch.tensor(class_weights, dtype=torch.float32))
+    return _cost(model, loss_fn, data, stride)
+
+
 def train_model(
     model_cfg: ModelConfig,
     train: WindowSet,
@@ -104,8 +113,12 @@ def train_model(
     position: int = 0,
     label: str = "",
     init_state: dict[str, Any] | None = None,
+    augment: Callable[[torch.Tensor, torch.Generator], torch.Tensor] | None = None,
 ) -> TrainResult:
-    """Train from scratch, or continue from `init_state` (a state_dict of the same architecture)."""
+    """Train from scratch, or continue from `init_state` (a state_dict of the same architecture).
+
+    `augment` maps each training batch of windows to a perturbed copy (validation never).
+    """
     torch.set_num_threads(max(1, min(cfg.threads, 2)))
     seed_everything(cfg.seed)
     model = build_model(model_cfg)
@@ -131,7 +144,8 @@ def train_model(
         for b in range(n_batches):
             idx = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
             opt.zero_grad(set_to_none=True)
-            loss = loss_fn(model(x_all[idx]), y_all[idx])
+            xb = x_all[idx] if augment is None else augment(x_all[idx], gen)
+            loss = loss_fn(model(xb), y_all[idx])
             loss.backward()
             opt.step()
             running += loss.item() * len(idx)
