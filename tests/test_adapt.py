@@ -229,6 +229,9 @@ def test_fine_tune_from_the_shipped_model_writes_a_model_replay_takes(
     shipped = load_model_bundle(default_model())
     # the architecture, window and filter of the starting model; the normaliser refitted
     assert bundle.architecture == shipped.architecture
+    # the guard of the adapted model bounds what this machine's logs showed
+    assert bundle.envelope is not None
+    assert "adapt logs" in bundle.sidecar["input_envelope"]["fitted_on"]["source"]
     assert bundle.spec.window == shipped.spec.window
     assert bundle.spec.filter_tau_s == shipped.spec.filter_tau_s
     assert bundle.spec.lookahead == shipped.spec.lookahead

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -53,3 +54,41 @@ def test_the_normaliser_sees_training_recordings_only() -> None:
     big = NamedRecording("big", Recording(**{**scaled.__dict__, "signals": scaled.signals * 10}))
     assert fit_normaliser([a], 0.1) != fit_normaliser([a, big], 0.1)
     assert fit_normaliser([a], 0.1) == fit_normaliser([a], 0.1)
+
+
+@pytest.mark.torch
+def test_leave_out_smoke_writes_the_report_and_a_model_with_its_envelope(tmp_path) -> None:
+    pytest.importorskip("torch")
+    import json
+
+    from can_gateway.model import load_model_bundle
+    from can_gateway.train.leave_out import main
+
+    rc = main(
+        [
+            "--smoke",
+            "--ship",
+            "--quiet",
+            "--export",
+            "smoke",
+            "--out",
+            str(tmp_path / "reports"),
+            "--runs-dir",
+            str(tmp_path / "runs"),
+            "--models-dir",
+            str(tmp_path / "models"),
+        ]
+    )
+    assert rc == 0
+    report = json.loads((tmp_path / "reports" / "domains.json").read_text())
+    held = {a: set(v) for a, v in report["plan"]["held_out"].items()}
+    # No training or validation run of the study holds a held-out value on any axis.
+    for run in report["study"]["train_runs"] + report["study"]["validation_runs"]:
+        for axis, values in held.items():
+            have = set(run[axis]) if isinstance(run[axis], list) else {run[axis]}
+            assert not have & values, (axis, run)
+    # Every out-of-domain run holds at least one out.
+    assert all(r["domain"]["held_out"] for r in report["study"]["out_of_domain"]["runs"])
+    bundle = load_model_bundle(tmp_path / "models" / "smoke.onnx")
+    assert bundle.envelope is not None
+    assert "| out of domain (all) |" in (tmp_path / "reports" / "domains.md").read_text()

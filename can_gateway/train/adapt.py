@@ -469,15 +469,16 @@ def validation_scores(
 def _sidecar_extra(logs: Sequence[LabelledLog]) -> dict[str, Any]:
     """Keys adapt adds to the exported model's sidecar, from the machine's own data.
 
-    MERGE POINT (branch `ood`): the input envelope of the machine's data goes here, e.g.
-        from can_gateway.core.ood import fit_envelope
-        signals = np.concatenate([lg.samples.signals for lg in logs])
-        valid = np.concatenate([lg.samples.valid for lg in logs])
-        return {"input_envelope": fit_envelope(signals, valid)}
-    (all valid samples of the logs, labelled or not: the envelope is about inputs).
+    The input envelope (core/ood.py) of all valid samples of the logs, labelled or
+    not (the envelope is about inputs), joined end to end: the adapted model is
+    for this machine, so the guard bounds what this machine showed.
     """
-    del logs
-    return {}
+    from can_gateway.core.ood import fit_envelope
+
+    signals = np.concatenate([lg.samples.signals for lg in logs])
+    valid = np.concatenate([lg.samples.valid for lg in logs])
+    names = ", ".join(lg.log.name for lg in logs)
+    return {"input_envelope": fit_envelope(signals, valid, source=f"adapt logs: {names}")}
 
 
 def _log_record(p: _Prepared, val: frozenset[int]) -> dict[str, Any]:

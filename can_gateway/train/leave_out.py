@@ -90,6 +90,14 @@ def _recordings(runs: Sequence[Any], tag: str) -> list[NamedRecording]:
     return out
 
 
+def training_envelope(recordings: Sequence[NamedRecording], source: str) -> dict[str, Any]:
+    """The sidecar's input_envelope: what the model was trained on (recordings joined end to end)."""
+    from can_gateway.core.ood import fit_envelope
+
+    signals = np.concatenate([r.recording.signals for r in recordings])
+    return fit_envelope(signals, source=f"{source}: {len(recordings)} runs, {len(signals)} samples")
+
+
 def _score(model: StudyModel, group: Sequence[NamedRecording]) -> dict[str, Any]:
     predict = torch_predictor(model.model)
     rows = []
@@ -164,6 +172,7 @@ def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, An
         model.spec,
         training,
         metrics,
+        input_envelope=training_envelope(train, "study training domains"),
     )
     result: dict[str, Any] = {
         "plan": plan.to_dict(),
@@ -185,23 +194,58 @@ def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, An
     return result
 
 
-def run_ship(
-    plan: Plan, study: dict[str, Any], runs_dir: Path, progress: bool = True
-) -> dict[str, Any]:
-    """Fine-tune the study model on runs from every axis value; score on fresh such runs."""
+def ship_runs(plan: Plan, used: set[int]) -> list[Any]:
+    """The every-value runs of the ship stage (fine-tuning, then testing): seeds not in `used`."""
     from can_gateway.sim.domains import random_domain
     from can_gateway.sim.splits import DomainRun
-    from can_gateway.train.export import save_checkpoint
-    from can_gateway.train.models import ModelConfig
 
     rng = np.random.default_rng(np.random.SeedSequence([plan.seed, 0x5417]))
-    used = {int(r.domain["seed"]) for r in study["_train"]}
     seeds: list[int] = []
     while len(seeds) < plan.ship_runs + plan.ship_test_runs:
         s = int(rng.integers(0, 2**31 - 1))
         if s not in used and s not in seeds:
             seeds.append(s)
-    runs = [DomainRun(random_domain(rng), s, plan.cycles) for s in seeds]
+    return [DomainRun(random_domain(rng), s, plan.cycles) for s in seeds]
+
+
+def finish(plan: Plan, runs_dir: Path, models_dir: Path, name: str) -> dict[str, Any]:
+    """Export the ship checkpoint as models/NAME (adding the input envelope if the run predates it)."""
+    import torch
+
+    from can_gateway.sim.splits import leave_out_split
+    from can_gateway.train.export import export_bundle
+
+    ckpt_path = runs_dir / "ship.ckpt"
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    if not ckpt.get("input_envelope"):
+        split = leave_out_split(
+            plan.held_out,
+            n_train=plan.n_train,
+            n_test=plan.n_test,
+            cycles=plan.cycles,
+            seed=plan.seed,
+        )
+        train_all = _recordings(split.train, "train")
+        used = {int(r.domain["seed"]) for r in train_all}
+        extra = _recordings(ship_runs(plan, used)[: plan.ship_runs], "all")
+        train = train_all[: -plan.n_val] + extra[:-2]
+        ckpt["input_envelope"] = training_envelope(train, "study domains + every-value runs")
+        torch.save(ckpt, ckpt_path)
+    models_dir.mkdir(
+        parents=True, exist_ok=True
+    )  # export_bundle takes a missing dir for a file name
+    return export_bundle(ckpt_path, models_dir, name)
+
+
+def run_ship(
+    plan: Plan, study: dict[str, Any], runs_dir: Path, progress: bool = True
+) -> dict[str, Any]:
+    """Fine-tune the study model on runs from every axis value; score on fresh such runs."""
+    from can_gateway.train.export import save_checkpoint
+    from can_gateway.train.models import ModelConfig
+
+    used = {int(r.domain["seed"]) for r in study["_train"]}
+    runs = ship_runs(plan, used)
     extra = _recordings(runs[: plan.ship_runs], "all")
     test = _recordings(runs[plan.ship_runs :], "alltest")
     base: StudyModel = study["_model"]
@@ -241,6 +285,7 @@ def run_ship(
         model.spec,
         training,
         metrics,
+        input_envelope=training_envelope(train, "study domains + every-value runs"),
     )
     return {
         "checkpoint": str(ckpt),
@@ -340,6 +385,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--smoke", action="store_true", help="tiny plan for CI (minutes -> seconds)"
     )
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument(
+        "--export", metavar="NAME", default=None, help="export the ship model as MODELS/NAME"
+    )
+    parser.add_argument("--models-dir", type=Path, default=Path("models"))
+    parser.add_argument(
+        "--finish-only", action="store_true", help="no training: export an existing ship.ckpt"
+    )
     args = parser.parse_args(argv)
     plan = Plan(epochs=args.epochs, arch=args.arch, n_train=args.n_train, cycles=args.cycles)
     if args.smoke:
@@ -355,12 +407,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             ship_epochs=1,
             ship_test_runs=1,
         )
+    if args.finish_only:
+        paths = finish(plan, args.runs_dir, args.models_dir, args.export or "crdnn_domains")
+        _log(not args.quiet, f"exported {paths['onnx']}")
+        return 0
     result = run_study(plan, args.runs_dir, progress=not args.quiet)
     write_report(args.out, result)
     if args.ship:
         result["ship"] = run_ship(plan, result, args.runs_dir, progress=not args.quiet)
         write_report(args.out, result)
     _log(not args.quiet, f"wrote {args.out / 'domains.md'}")
+    if args.ship and args.export:
+        paths = finish(plan, args.runs_dir, args.models_dir, args.export)
+        _log(not args.quiet, f"exported {paths['onnx']}")
     return 0
 
 
