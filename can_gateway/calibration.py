@@ -27,7 +27,12 @@ driver pushes as much as on the machine, so its quantiles do not separate a
 machine's scale from a site's (on the design seeds its own fit of a 3x machine
 came out 0.55-1.47x the true gain, the bucket and boom fits within 0.99-1.11x).
 Its own fit is written beside it as a comment, so an integrator sees a drive
-sensor that is scaled apart from the others. The direction selector is never calibrated (an enum) and the
+sensor that is scaled apart from the others. Bucket and boom take that shared
+gain too unless their own fit is more than SHARED_GAIN_SPREAD (1.5x) from it (a
+sensor scaled apart from the others keeps its own): a model trained on the
+domain-randomised simulator has seen circuits +-25 % apart, and a machine's
+bucket quantiles follow its drivers and variants as well as its scale (on a
+3x machine the bucket's own fit came out 0.77x the true gain, the boom's 1.04x). The direction selector is never calibrated (an enum) and the
 speed is not (km/h is universal; a wrong speed gain is a sensor fault, which a
 comment in the fragment points at when the speed distribution differs).
 """
@@ -49,6 +54,8 @@ MIN_WORKING_S = 120.0  # a few Y cycles: less says too little about a machine's 
 MIN_QUANTILES = 3  # usable quantile pairs a line needs (two would fit anything exactly)
 SATURATION_SHARE = 0.002  # this share of samples on the extreme value: the signal is clipped
 DRIVE = "DriveCircuitPressureDiff"  # takes the hydraulics' gain (module docs)
+# Bucket and boom take their shared gain unless their own fit is further apart than this.
+SHARED_GAIN_SPREAD = 1.5
 GAIN_BOUNDS = (0.1, 10.0)  # as settings [calibration] allows
 OFFSET_BOUND = 200.0
 
@@ -99,9 +106,14 @@ class Calibration:
             dropped = f"; dropped {_levels(fit.dropped)} (clipped extreme)" if fit.dropped else ""
             lines += ["", f"[calibration.{fit.name}]"]
             if fit.own_gain is not None:
+                why = (
+                    "the drive pressure follows the site as much as the machine"
+                    if fit.name == DRIVE
+                    else f"within {SHARED_GAIN_SPREAD:g}x of the shared gain"
+                )
                 lines.append(
                     f"# gain of the working hydraulics (bucket, boom); its own fit: {fit.own_gain:.4g}"
-                    " (the drive pressure follows the site as much as the machine)"
+                    f" ({why})"
                 )
             lines += [
                 f"# fitted on quantiles {_levels(fit.used)}{dropped}; residual {fit.residual:.2f} {unit}",
@@ -191,6 +203,13 @@ def calibrate_samples(
     shared = float(np.exp(np.mean(np.log(hydraulics))))
     drive = by_name[DRIVE]
     by_name[DRIVE] = replace(drive, gain=shared, own_gain=drive.gain)
+    for name in HYDRAULIC_SIGNALS:
+        # A circuit whose own fit is within SHARED_GAIN_SPREAD of the shared gain takes the
+        # shared one: per-circuit differences of that size are machine variety the model was
+        # trained on, and one gain from two signals is steadier than either.
+        fit = by_name[name]
+        if 1 / SHARED_GAIN_SPREAD <= fit.gain / shared <= SHARED_GAIN_SPREAD:
+            by_name[name] = replace(fit, gain=shared, own_gain=fit.gain)
     fits = [by_name[n] for n in PRESSURE_SIGNALS]
     return tuple(fits), n_working, _speed_note(x[working], envelope)
 

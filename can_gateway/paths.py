@@ -9,7 +9,7 @@ _CHECKOUT = Path(__file__).resolve().parents[1]
 _SHARE = Path(sys.prefix) / "share" / "can-gateway"
 
 DEFAULT_DBC_NAME = "wheel_loader.dbc"
-DEFAULT_MODEL_NAME = "crdnn_2lstm_w25"
+DEFAULT_MODEL_NAME = "crdnn_2bilstm_w25_domains"
 
 
 def _first_existing(*candidates: Path) -> Path:

@@ -224,7 +224,8 @@ def test_fine_tune_from_the_shipped_model_writes_a_model_replay_takes(
     assert rc == 0, err
     assert "validation accuracy" in stdout and "cycles: 1 train, 1 validation" in stdout
     assert "fitted on the training cycles" in stdout
-    onnx = out / "crdnn_2lstm_w25_adapted.onnx"
+    shipped_bundle = load_model_bundle(default_model())
+    onnx = out / f"{shipped_bundle.architecture}_w{shipped_bundle.window}_adapted.onnx"
     bundle = load_model_bundle(onnx)
     shipped = load_model_bundle(default_model())
     # the architecture, window and filter of the starting model; the normaliser refitted

@@ -66,12 +66,12 @@ def test_round_trip_3x_calibrate_then_replay(machine_3x, capsys) -> None:
     out = d / "machine.toml"
     assert main(["calibrate", str(d / "bus.log"), "--out", str(out)]) == 0
     fragment = tomllib.loads(out.read_text())["calibration"]
-    assert fragment["model"] == "crdnn_2lstm_w25"
+    assert fragment["model"] == "crdnn_2bilstm_w25_domains"
     assert "DirectionSelector" not in fragment and "VehicleSpeed" not in fragment
     for name in PRESSURE_SIGNALS:
         assert fragment[name]["gain"] == pytest.approx(1 / 3, rel=0.15)
     text = out.read_text()
-    assert str(d / "bus.log") in text and "working time" in text and "crdnn_2lstm_w25" in text
+    assert str(d / "bus.log") in text and "working time" in text and "crdnn_2bilstm_w25_domains" in text
 
     after, score = replay(d / "bus.log", d / "truth.csv", out)
     assert ood_share_of_working(after, result) < 0.01
@@ -139,8 +139,42 @@ def test_shipped_sidecars_carry_an_envelope_and_nothing_else_changed() -> None:
     from can_gateway.model import load_model_bundle
     from can_gateway.paths import models_dir
 
-    for sidecar in sorted(models_dir().glob("*.onnx.json")):
+    # tools/add_envelope.py appended the key to the models that predate the guard
+    # (classic simulator); the domain models' export wrote it with the rest.
+    legacy = {"crdnn_2lstm_w25", "crdnn_2bilstm_w25", "dnn_w25"}
+    sidecars = sorted(models_dir().glob("*.onnx.json"))
+    assert legacy <= {s.name.removesuffix(".onnx.json") for s in sidecars}
+    for sidecar in sidecars:
         bundle = load_model_bundle(sidecar)
         assert bundle.envelope is not None, sidecar
         stored = json.loads(sidecar.read_text())
-        assert list(stored)[-1] == "input_envelope"  # appended, every other key in its place
+        if sidecar.name.removesuffix(".onnx.json") in legacy:
+            assert list(stored)[-1] == "input_envelope"  # appended, every other key in its place
+
+
+def test_bucket_and_boom_share_a_gain_unless_one_sensor_is_scaled_apart() -> None:
+    from can_gateway.calibration import SHARED_GAIN_SPREAD, calibrate_samples
+    from can_gateway.model import load_model_bundle
+    from can_gateway.paths import default_model
+
+    envelope = load_model_bundle(default_model()).envelope
+    assert envelope is not None
+    sim = simulate(12, seed=515)
+    bucket = INPUT_SIGNALS.index("BucketCylPressureDiff")
+    valid = np.ones(len(sim.t), dtype=bool)
+
+    def gains(signals: np.ndarray) -> dict[str, tuple[float, float | None]]:
+        fits, _, _ = calibrate_samples(signals, valid, envelope, period_s=0.02)
+        return {f.name: (f.gain, f.own_gain) for f in fits}
+
+    plain = gains(sim.signals)
+    # one machine, one shared gain for all three circuits (their own fits are close)
+    assert len({round(g, 9) for g, _ in plain.values()}) == 1
+    # a bucket sensor reading 3x is a sensor scaled apart: it keeps its own fit
+    scaled = sim.signals.copy()
+    scaled[:, bucket] *= 3.0
+    apart = gains(scaled)
+    own_bucket, taken = apart["BucketCylPressureDiff"]
+    assert taken is None  # its own fit, not the shared gain
+    assert own_bucket / apart["BoomCylPressureDiff"][0] < 1 / SHARED_GAIN_SPREAD
+    assert own_bucket == pytest.approx(plain["BucketCylPressureDiff"][1] / 3.0, rel=0.15)

@@ -140,6 +140,15 @@ class EnvelopeConfig:
     working: WorkingDefinition = field(default_factory=WorkingDefinition)
 
 
+# For a model trained on the domain-randomised simulator: its training data already spans
+# machine classes and per-circuit pressure levels (+-25 %), so the envelope needs less
+# margin than around one machine. Chosen on four fresh random-domain runs (seeds
+# 900001-900004, none a study test run): no flag at 1x on any, 86-100 % of working samples
+# flagged with every pressure 3x (the defaults: 78-99 %, since their level limits sat above
+# the DBC's 400 bar, where a 3x machine's readings clip).
+POPULATION_ENVELOPE: Final = EnvelopeConfig(range_margin_share=0.2, level_margin=1.2)
+
+
 @dataclass(frozen=True)
 class InputEnvelope:
     """The sidecar's `input_envelope`, checked; what OodGuard and calibrate read."""

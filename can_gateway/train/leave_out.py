@@ -92,10 +92,14 @@ def _recordings(runs: Sequence[Any], tag: str) -> list[NamedRecording]:
 
 def training_envelope(recordings: Sequence[NamedRecording], source: str) -> dict[str, Any]:
     """The sidecar's input_envelope: what the model was trained on (recordings joined end to end)."""
-    from can_gateway.core.ood import fit_envelope
+    from can_gateway.core.ood import POPULATION_ENVELOPE, fit_envelope
 
     signals = np.concatenate([r.recording.signals for r in recordings])
-    return fit_envelope(signals, source=f"{source}: {len(recordings)} runs, {len(signals)} samples")
+    return fit_envelope(
+        signals,
+        config=POPULATION_ENVELOPE,
+        source=f"{source}: {len(recordings)} runs, {len(signals)} samples",
+    )
 
 
 def _score(model: StudyModel, group: Sequence[NamedRecording]) -> dict[str, Any]:
@@ -208,16 +212,26 @@ def ship_runs(plan: Plan, used: set[int]) -> list[Any]:
     return [DomainRun(random_domain(rng), s, plan.cycles) for s in seeds]
 
 
-def finish(plan: Plan, runs_dir: Path, models_dir: Path, name: str) -> dict[str, Any]:
-    """Export the ship checkpoint as models/NAME (adding the input envelope if the run predates it)."""
+def finish(
+    plan: Plan,
+    runs_dir: Path,
+    models_dir: Path,
+    name: str,
+    stage: str = "ship",
+    refit_envelope: bool = False,
+) -> dict[str, Any]:
+    """Export a stage's checkpoint (ship or study) as models/NAME, adding the input envelope
+    of its training runs if the checkpoint predates it."""
     import torch
 
     from can_gateway.sim.splits import leave_out_split
     from can_gateway.train.export import export_bundle
 
-    ckpt_path = runs_dir / "ship.ckpt"
+    if stage not in ("ship", "study"):
+        raise ValueError(f"stage must be ship or study, got {stage!r}")
+    ckpt_path = runs_dir / f"{stage}.ckpt"
     ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-    if not ckpt.get("input_envelope"):
+    if refit_envelope or not ckpt.get("input_envelope"):
         split = leave_out_split(
             plan.held_out,
             n_train=plan.n_train,
@@ -226,10 +240,14 @@ def finish(plan: Plan, runs_dir: Path, models_dir: Path, name: str) -> dict[str,
             seed=plan.seed,
         )
         train_all = _recordings(split.train, "train")
-        used = {int(r.domain["seed"]) for r in train_all}
-        extra = _recordings(ship_runs(plan, used)[: plan.ship_runs], "all")
-        train = train_all[: -plan.n_val] + extra[:-2]
-        ckpt["input_envelope"] = training_envelope(train, "study domains + every-value runs")
+        train = train_all[: -plan.n_val]
+        source = "study training domains"
+        if stage == "ship":
+            used = {int(r.domain["seed"]) for r in train_all}
+            extra = _recordings(ship_runs(plan, used)[: plan.ship_runs], "all")
+            train = train + extra[:-2]
+            source = "study domains + every-value runs"
+        ckpt["input_envelope"] = training_envelope(train, source)
         torch.save(ckpt, ckpt_path)
     models_dir.mkdir(
         parents=True, exist_ok=True
@@ -390,7 +408,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--models-dir", type=Path, default=Path("models"))
     parser.add_argument(
-        "--finish-only", action="store_true", help="no training: export an existing ship.ckpt"
+        "--finish-only", action="store_true", help="no training: export an existing checkpoint"
+    )
+    parser.add_argument(
+        "--stage", choices=("ship", "study"), default="ship", help="with --finish-only"
+    )
+    parser.add_argument(
+        "--refit-envelope", action="store_true", help="with --finish-only: recompute the envelope"
     )
     args = parser.parse_args(argv)
     plan = Plan(epochs=args.epochs, arch=args.arch, n_train=args.n_train, cycles=args.cycles)
@@ -408,7 +432,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             ship_test_runs=1,
         )
     if args.finish_only:
-        paths = finish(plan, args.runs_dir, args.models_dir, args.export or "crdnn_domains")
+        paths = finish(
+            plan,
+            args.runs_dir,
+            args.models_dir,
+            args.export or f"crdnn_{args.stage}",
+            args.stage,
+            refit_envelope=args.refit_envelope,
+        )
         _log(not args.quiet, f"exported {paths['onnx']}")
         return 0
     result = run_study(plan, args.runs_dir, progress=not args.quiet)
