@@ -113,6 +113,12 @@ def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
     finally:
         machine.stop_event.set()
         machine.join(2)
+        # The notifier thread may still hold frames in the listener's queue on a loaded box
+        # (the final safe command among them): let it drain before stopping it.
+        seen, deadline = -1, time.monotonic() + 2.0
+        while seen != len(sent) and time.monotonic() < deadline:
+            seen = len(sent)
+            time.sleep(0.1)
         notifier.stop()
         machine_bus.shutdown()
         listener.shutdown()
