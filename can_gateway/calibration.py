@@ -136,8 +136,13 @@ def fit_signal(
     values: npt.NDArray[np.float64],
     levels: tuple[float, ...],
     reference: tuple[float, ...],
+    *,
+    check_bounds: bool = True,
 ) -> SignalFit:
-    """reference ~ gain * machine + offset over the machine's quantiles of `values` (module docs)."""
+    """reference ~ gain * machine + offset over the machine's quantiles of `values` (module docs).
+
+    `check_bounds` False: a fit that is only reported (the drive's own), never applied.
+    """
     if len(values) == 0:
         raise CalibrationError(f"{name}: no working samples")
     machine = np.quantile(values, levels)
@@ -162,7 +167,7 @@ def fit_signal(
     gain = float(np.dot(m, r) / np.dot(m, m))
     offset = 0.0
     residual = float(np.sqrt(np.mean((gain * m + offset - r) ** 2)))
-    if not GAIN_BOUNDS[0] <= gain <= GAIN_BOUNDS[1]:
+    if check_bounds and not GAIN_BOUNDS[0] <= gain <= GAIN_BOUNDS[1]:
         raise CalibrationError(
             f"{name}: fitted gain {gain:.3g} is outside {GAIN_BOUNDS[0]}..{GAIN_BOUNDS[1]}:"
             " not the same kind of signal as the model was trained on"
@@ -197,6 +202,13 @@ def calibrate_samples(
         if name not in envelope.reference:
             raise CalibrationError(f"the model's input_envelope has no reference for {name}")
         column = x[working, INPUT_SIGNALS.index(name)]
+        if name == DRIVE:  # its own fit is only reported (module docs): it must not fail the log
+            try:
+                fit = fit_signal(name, column, levels, envelope.reference[name], check_bounds=False)
+            except CalibrationError:
+                fit = SignalFit(name, math.nan, 0.0, (), tuple(levels), math.nan)
+            fits.append(fit)
+            continue
         fits.append(fit_signal(name, column, levels, envelope.reference[name]))
     by_name = {fit.name: fit for fit in fits}
     hydraulics = [by_name[n].gain for n in HYDRAULIC_SIGNALS]

@@ -71,7 +71,11 @@ def test_round_trip_3x_calibrate_then_replay(machine_3x, capsys) -> None:
     for name in PRESSURE_SIGNALS:
         assert fragment[name]["gain"] == pytest.approx(1 / 3, rel=0.15)
     text = out.read_text()
-    assert str(d / "bus.log") in text and "working time" in text and "crdnn_2bilstm_w25_domains" in text
+    assert (
+        str(d / "bus.log") in text
+        and "working time" in text
+        and "crdnn_2bilstm_w25_domains" in text
+    )
 
     after, score = replay(d / "bus.log", d / "truth.csv", out)
     assert ood_share_of_working(after, result) < 0.01
@@ -178,3 +182,21 @@ def test_bucket_and_boom_share_a_gain_unless_one_sensor_is_scaled_apart() -> Non
     assert taken is None  # its own fit, not the shared gain
     assert own_bucket / apart["BoomCylPressureDiff"][0] < 1 / SHARED_GAIN_SPREAD
     assert own_bucket == pytest.approx(plain["BucketCylPressureDiff"][1] / 3.0, rel=0.15)
+
+
+def test_a_drive_pressure_without_a_fit_of_its_own_does_not_fail_the_log() -> None:
+    """The drive takes the hydraulics' gain; its own fit is only a comment, never a refusal."""
+    from can_gateway.calibration import calibrate_samples
+    from can_gateway.model import load_model_bundle
+    from can_gateway.paths import default_model
+
+    envelope = load_model_bundle(default_model()).envelope
+    assert envelope is not None
+    sim = simulate(12, seed=516)
+    signals = sim.signals.copy()
+    drive = INPUT_SIGNALS.index("DriveCircuitPressureDiff")
+    signals[:, drive] = 0.01 * sim.signals[:, drive]  # own fit ~100x: outside the gain bounds
+    fits, _, _ = calibrate_samples(signals, np.ones(len(signals), bool), envelope, period_s=0.02)
+    by_name = {f.name: f for f in fits}
+    assert by_name["DriveCircuitPressureDiff"].gain == by_name["BoomCylPressureDiff"].gain
+    assert by_name["DriveCircuitPressureDiff"].own_gain > 10

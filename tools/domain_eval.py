@@ -155,10 +155,10 @@ def scaled_check(
 
     out: dict[str, Any] = {"factor": factor, "runs": []}
     runs = sets["in domain"][: (n + 1) // 2] + sets["out of domain"][: n // 2]
-    for i, run in enumerate(runs):
+    for run in runs:
         sim = run.simulate()
         sim.signals[:, PRESSURES] *= factor
-        name = f"scaled{i:02d}"
+        name = f"scaled{factor:g}x-seed{run.seed}"  # logs are cached in `work` by name
         plain = evaluate_run(sim, work, name, model)
         toml = work / f"{name}.toml"
         cmd = [
