@@ -121,19 +121,46 @@ def _by_axis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {k: pooled(v) for k, v in sorted(groups.items())}
 
 
-def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, Any]:
+def split_of(plan: Plan) -> Any:
+    """The plan's leave-out split (sim/splits.py; deterministic in the plan's seed)."""
     from can_gateway.sim.splits import leave_out_split
-    from can_gateway.train.export import save_checkpoint
-    from can_gateway.train.models import ModelConfig
 
-    started = time.perf_counter()
-    split = leave_out_split(
+    return leave_out_split(
         plan.held_out,
         n_train=plan.n_train,
         n_test=plan.n_test,
         cycles=plan.cycles,
         seed=plan.seed,
     )
+
+
+def _save(
+    path: Path,
+    plan: Plan,
+    model: StudyModel,
+    training: dict[str, Any],
+    metrics: dict[str, Any],
+    train: Sequence[NamedRecording],
+    source: str,
+) -> Path:
+    from can_gateway.train.export import save_checkpoint
+    from can_gateway.train.models import ModelConfig
+
+    return save_checkpoint(
+        path,
+        model.model,
+        ModelConfig(arch=plan.arch, window=plan.window),
+        model.spec,
+        training,
+        metrics,
+        input_envelope=training_envelope(train, source),
+    )
+
+
+def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, Any]:
+
+    started = time.perf_counter()
+    split = split_of(plan)
     train_all = _recordings(split.train, "train")
     train, val = train_all[: -plan.n_val], train_all[-plan.n_val :]
     in_domain = _recordings(split.in_domain[: plan.n_in_domain], "in")
@@ -169,14 +196,8 @@ def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, An
     training = model.result.record(description)
     metrics = {k: v["pooled"] for k, v in scores.items() if "pooled" in v}
     runs_dir.mkdir(parents=True, exist_ok=True)
-    ckpt = save_checkpoint(
-        runs_dir / "study.ckpt",
-        model.model,
-        ModelConfig(arch=plan.arch, window=plan.window),
-        model.spec,
-        training,
-        metrics,
-        input_envelope=training_envelope(train, "study training domains"),
+    ckpt = _save(
+        runs_dir / "study.ckpt", plan, model, training, metrics, train, "study training domains"
     )
     result: dict[str, Any] = {
         "plan": plan.to_dict(),
@@ -224,7 +245,6 @@ def finish(
     of its training runs if the checkpoint predates it."""
     import torch
 
-    from can_gateway.sim.splits import leave_out_split
     from can_gateway.train.export import export_bundle
 
     if stage not in ("ship", "study"):
@@ -232,13 +252,7 @@ def finish(
     ckpt_path = runs_dir / f"{stage}.ckpt"
     ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     if refit_envelope or not ckpt.get("input_envelope"):
-        split = leave_out_split(
-            plan.held_out,
-            n_train=plan.n_train,
-            n_test=plan.n_test,
-            cycles=plan.cycles,
-            seed=plan.seed,
-        )
+        split = split_of(plan)
         train_all = _recordings(split.train, "train")
         train = train_all[: -plan.n_val]
         source = "study training domains"
@@ -259,8 +273,6 @@ def run_ship(
     plan: Plan, study: dict[str, Any], runs_dir: Path, progress: bool = True
 ) -> dict[str, Any]:
     """Fine-tune the study model on runs from every axis value; score on fresh such runs."""
-    from can_gateway.train.export import save_checkpoint
-    from can_gateway.train.models import ModelConfig
 
     used = {int(r.domain["seed"]) for r in study["_train"]}
     runs = ship_runs(plan, used)
@@ -296,14 +308,14 @@ def run_ship(
         "study_in_domain": study["study"]["in_domain"]["pooled"],
         "study_out_of_domain": study["study"]["out_of_domain"]["pooled"],
     }
-    ckpt = save_checkpoint(
+    ckpt = _save(
         runs_dir / "ship.ckpt",
-        model.model,
-        ModelConfig(arch=plan.arch, window=plan.window),
-        model.spec,
+        plan,
+        model,
         training,
         metrics,
-        input_envelope=training_envelope(train, "study domains + every-value runs"),
+        train,
+        "study domains + every-value runs",
     )
     return {
         "checkpoint": str(ckpt),
