@@ -31,6 +31,7 @@ from can_gateway.sim.driver import (
     PROFILES,
     CycleContext,
     CycleDriver,
+    DriverProfile,
     Plan,
 )
 from can_gateway.sim.machine import MATERIALS, SITES, MachineParams, machine_states
@@ -272,17 +273,14 @@ def simulate(
             )
             reverse_out, truck_run, reverse_truck = _geometry(rng, dist, ang)
             payload = machine.bucket_volume_m3 * session.density * float(rng.uniform(0.9, 1.05))
-            ctx = CycleContext(
-                profile=profile,
-                material=session.material,
-                rolling_resistance=SITES[session.site],
-                payload_kg=payload,
-                heap_distance_m=heap_distance if heap_distance is not None else reverse_out,
-                reverse_out_m=reverse_out,
-                truck_run_m=truck_run,
-                reverse_truck_m=reverse_truck,
-                speed_factor=float(np.exp(rng.normal(0, profile.variability))),
-                time_factor=float(np.exp(rng.normal(0, profile.variability))),
+            ctx = _context(
+                rng,
+                profile,
+                session.material,
+                SITES[session.site],
+                payload,
+                heap_distance,
+                (reverse_out, truck_run, reverse_truck),
             )
             start = plan.length
             actor.paused = actor.redig = False
@@ -321,11 +319,7 @@ def simulate(
     signals = measure(physical, rng)
     phase_clean = planned["phase"].astype(np.int8)
     phase = _label_noise(phase_clean, label_noise, rng)
-    cycle = np.empty(n, dtype=np.int32)
-    driver = np.empty(n, dtype=np.int8)
-    for info in infos:
-        cycle[info.start : info.end] = info.index
-        driver[info.start : info.end] = ALL_DRIVERS.index(info.driver)
+    cycle, driver = _per_sample(infos, n)
     t = t0 + np.arange(n, dtype=np.float64) * SAMPLE_PERIOD_S
     return SimulationResult(
         t=t,
@@ -340,6 +334,43 @@ def simulate(
         label_noise=label_noise,
         params=machine,
     )
+
+
+def _context(
+    rng: np.random.Generator,
+    profile: DriverProfile,
+    material: str,
+    rolling_resistance: float,
+    payload_kg: float,
+    heap_distance: float | None,
+    geometry: tuple[float, float, float],
+) -> CycleContext:
+    """One cycle's context; draws the speed and time factors (in this order) from `rng`."""
+    reverse_out, truck_run, reverse_truck = geometry
+    return CycleContext(
+        profile=profile,
+        material=material,
+        rolling_resistance=rolling_resistance,
+        payload_kg=payload_kg,
+        heap_distance_m=heap_distance if heap_distance is not None else reverse_out,
+        reverse_out_m=reverse_out,
+        truck_run_m=truck_run,
+        reverse_truck_m=reverse_truck,
+        speed_factor=float(np.exp(rng.normal(0, profile.variability))),
+        time_factor=float(np.exp(rng.normal(0, profile.variability))),
+    )
+
+
+def _per_sample(
+    infos: Sequence[CycleInfo], n: int
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int8]]:
+    """Cycle index and driver index (into ALL_DRIVERS) of every sample."""
+    cycle = np.empty(n, dtype=np.int32)
+    driver = np.empty(n, dtype=np.int8)
+    for info in infos:
+        cycle[info.start : info.end] = info.index
+        driver[info.start : info.end] = ALL_DRIVERS.index(info.driver)
+    return cycle, driver
 
 
 def _label_noise(
@@ -499,17 +530,14 @@ def simulate_domain(
                 site.angle_deg + float(rng.normal(0, 4.0)),
             )
             payload = machine.bucket_volume_m3 * density * float(rng.uniform(0.9, 1.05))
-            ctx = CycleContext(
-                profile=profile,
-                material=site.material,
-                rolling_resistance=site.rolling_resistance,
-                payload_kg=payload,
-                heap_distance_m=heap_distance if heap_distance is not None else reverse_out,
-                reverse_out_m=reverse_out,
-                truck_run_m=truck_run,
-                reverse_truck_m=reverse_truck,
-                speed_factor=float(np.exp(rng.normal(0, profile.variability))),
-                time_factor=float(np.exp(rng.normal(0, profile.variability))),
+            ctx = _context(
+                rng,
+                profile,
+                site.material,
+                site.rolling_resistance,
+                payload,
+                heap_distance,
+                (reverse_out, truck_run, reverse_truck),
             )
             start = plan.length
             actor.paused = actor.redig = False
@@ -551,11 +579,7 @@ def simulate_domain(
         missing[message] = mask
     phase_clean = planned["phase"].astype(np.int8)
     phase = _label_noise(phase_clean, label_noise, rng)
-    cycle = np.empty(n, dtype=np.int32)
-    driver_index = np.empty(n, dtype=np.int8)
-    for info in infos:
-        cycle[info.start : info.end] = info.index
-        driver_index[info.start : info.end] = ALL_DRIVERS.index(info.driver)
+    cycle, driver_index = _per_sample(infos, n)
     return SimulationResult(
         t=t0 + np.arange(n, dtype=np.float64) * SAMPLE_PERIOD_S,
         signals=signals,
