@@ -62,6 +62,7 @@ class Decisions:
     phase: npt.NDArray[np.int64]
     raw_phase: npt.NDArray[np.int64]
     ood: npt.NDArray[np.bool_]
+    regen: npt.NDArray[np.bool_]
 
     def __len__(self) -> int:
         return len(self.t)
@@ -73,16 +74,19 @@ class Decisions:
         phase: list[int] = []
         raw: list[int] = []
         ood: list[bool] = []
+        regen: list[bool] = []
         for d in decisions:
             t.append(float(d["t"]))
             phase.append(_INDEX.get(str(d["phase"]), UNKNOWN_INDEX))
             raw.append(_INDEX.get(str(d.get("raw_phase")), UNKNOWN_INDEX))
             ood.append(d.get("fault") == OOD_FAULT)
+            regen.append(bool(d.get("regen")))
         return cls(
             np.asarray(t, dtype=np.float64),
             np.asarray(phase, dtype=np.int64),
             np.asarray(raw, dtype=np.int64),
             np.asarray(ood, dtype=bool),
+            np.asarray(regen, dtype=bool),
         )
 
 
@@ -158,9 +162,10 @@ def _float(value: float | None) -> float | None:
     return None if value is None else float(value)
 
 
-def direct_loading_unloading(phase: npt.NDArray[np.int64]) -> int:
+def direct_loading_unloading(phase: npt.ArrayLike) -> int:
     """Loading<->unloading sequences in a supervised phase sequence, unknown ignored."""
-    known = phase[phase != UNKNOWN_INDEX]
+    phases = np.asarray(phase, dtype=np.int64)
+    known = phases[phases != UNKNOWN_INDEX]
     if len(known) < 2:
         return 0
     change = known[1:] != known[:-1]

@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 
 from can_gateway.config import Settings, load_settings
+from can_gateway.core.ood import working_mask
 from can_gateway.core.signals import INPUT_SIGNALS
-from can_gateway.evaluation import Decisions, score
+from can_gateway.evaluation import Decisions, replay_decisions, score
 from can_gateway.labels import read_labels
 from can_gateway.sim.buslog import write_bus_log, write_truth_csv
 
@@ -34,19 +35,6 @@ PRESSURES = [
     INPUT_SIGNALS.index(s)
     for s in ("BucketCylPressureDiff", "DriveCircuitPressureDiff", "BoomCylPressureDiff")
 ]
-
-
-def replay_all(log: Path, settings: Settings, model: str | None) -> list[dict[str, Any]]:
-    from can_gateway.adapters.logfile import read_frames
-    from can_gateway.replay import REPLAY_BATCH, replay_frames
-    from can_gateway.runtime import build_pipeline
-
-    pipeline = build_pipeline(settings, model)
-    out: list[dict[str, Any]] = []
-    replay_frames(
-        pipeline, read_frames(log), on_decision=out.append, batch=REPLAY_BATCH, overlap=True
-    )
-    return out
 
 
 def evaluate_run(
@@ -57,26 +45,19 @@ def evaluate_run(
         write_bus_log(sim, log)
         write_truth_csv(sim, truth)
     settings = load_settings(config) if config is not None else Settings()
-    decisions = replay_all(log, settings, model)
-    result = score(Decisions.of(decisions), read_labels(truth))
-    ood = np.array([d["fault"] == "out_of_distribution" for d in decisions])
-    regen = np.array([bool(d["regen"]) for d in decisions])
-    result["regen_while_ood"] = int(np.sum(ood & regen))
-    result["ood_decisions"] = int(ood.sum())
-    result["working_ood_share"] = _working_ood_share(sim, decisions, ood)
+    decisions = replay_decisions(log, settings, model)
+    result = score(decisions, read_labels(truth))
+    result["regen_while_ood"] = int(np.sum(decisions.ood & decisions.regen))
+    result["ood_decisions"] = int(decisions.ood.sum())
+    result["working_ood_share"] = _working_ood_share(sim, decisions)
     return result
 
 
-def _working_ood_share(sim: Any, decisions: list[dict[str, Any]], ood: np.ndarray) -> float | None:
+def _working_ood_share(sim: Any, decisions: Decisions) -> float | None:
     """Share of working samples (core/ood.py's label-free definition) that are out_of_distribution."""
-    try:
-        from can_gateway.core.ood import working_mask
-    except ImportError:
-        return None
-    t = np.array([d["t"] for d in decisions])
-    k = np.clip(np.round((t - sim.t[0]) / 0.02).astype(int), 0, len(sim.t) - 1)
+    k = np.clip(np.round((decisions.t - sim.t[0]) / 0.02).astype(int), 0, len(sim.t) - 1)
     working = np.asarray(working_mask(sim.signals), dtype=bool)[k]
-    return float(ood[working].mean()) if working.any() else None
+    return float(decisions.ood[working].mean()) if working.any() else None
 
 
 def pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:

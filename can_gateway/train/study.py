@@ -26,10 +26,11 @@ import numpy.typing as npt
 
 from can_gateway.core.features import FeatureSpec, Normaliser, filtered_inputs
 from can_gateway.core.signals import INPUT_SIGNALS
+from can_gateway.evaluation import direct_loading_unloading
 from can_gateway.train.dataset import Recording, WindowSet, _windows
 from can_gateway.train.metrics import confusion_matrix, summary_from_confusion
 
-LOADING, UNLOADING, UNKNOWN = 1, 2, 3
+LOADING, UNLOADING = 1, 2
 
 
 @dataclass(frozen=True)
@@ -73,17 +74,6 @@ def windows_of(
         t=np.concatenate(ts),
         cycle=np.concatenate(cs),
     )
-
-
-def direct_loading_unloading(phases: npt.ArrayLike) -> int:
-    """Loading next to unloading in the sequence of known phases (UNKNOWN spans removed)."""
-    p = np.asarray(phases, dtype=np.int64)
-    known = p[p != UNKNOWN]
-    if len(known) < 2:
-        return 0
-    runs = known[np.r_[True, known[1:] != known[:-1]]]
-    pairs = zip(runs[:-1], runs[1:], strict=True)
-    return int(sum(1 for a, b in pairs if {int(a), int(b)} == {LOADING, UNLOADING}))
 
 
 def supervise(t: npt.NDArray[np.float64], probs: npt.NDArray[Any], window: int) -> np.ndarray:
