@@ -134,6 +134,30 @@ def split_of(plan: Plan) -> Any:
     )
 
 
+def _train(
+    plan: Plan,
+    train: Sequence[NamedRecording],
+    val: Sequence[NamedRecording],
+    lr: float,
+    epochs: int,
+    init_state: dict[str, Any] | None,
+    progress: bool,
+) -> StudyModel:
+    return train_on(
+        train,
+        val,
+        arch=plan.arch,
+        window=plan.window,
+        lr=lr,
+        max_epochs=epochs,
+        patience=plan.patience,
+        train_stride=plan.train_stride,
+        threads=plan.threads,
+        init_state=init_state,
+        progress=progress,
+    )
+
+
 def _save(
     path: Path,
     plan: Plan,
@@ -170,18 +194,7 @@ def run_study(plan: Plan, runs_dir: Path, progress: bool = True) -> dict[str, An
         progress,
         f"simulated {len(train_all) + len(in_domain) + len(out_domain)} runs in {simulated_s:.0f} s",
     )
-    model = train_on(
-        train,
-        val,
-        arch=plan.arch,
-        window=plan.window,
-        lr=plan.lr,
-        max_epochs=plan.epochs,
-        patience=plan.patience,
-        train_stride=plan.train_stride,
-        threads=plan.threads,
-        progress=progress,
-    )
+    model = _train(plan, train, val, plan.lr, plan.epochs, None, progress)
     _log(
         progress, f"study model: {len(model.result.history)} epochs, best {model.result.best_epoch}"
     )
@@ -282,18 +295,8 @@ def run_ship(
     train_all: list[NamedRecording] = study["_train"]
     train = train_all[: -plan.n_val] + extra[:-2]
     val = train_all[-plan.n_val :] + extra[-2:]
-    model = train_on(
-        train,
-        val,
-        arch=plan.arch,
-        window=plan.window,
-        lr=plan.ship_lr,
-        max_epochs=plan.ship_epochs,
-        patience=plan.patience,
-        train_stride=plan.train_stride,
-        threads=plan.threads,
-        init_state=base.model.state_dict(),
-        progress=progress,
+    model = _train(
+        plan, train, val, plan.ship_lr, plan.ship_epochs, base.model.state_dict(), progress
     )
     scores = {"every_value": _score(model, test)}
     description = {
