@@ -688,23 +688,32 @@ class RegenAccount:
     params: MachineParams = PAPER_MACHINE
     max_gap_s: float = 0.5  # longer gaps between samples are not integrated over
     shaft: ShaftParams = LOADER_SHAFT
-    cycle_energy_j: float = field(default=0.0, init=False)
-    total_energy_j: float = field(default=0.0, init=False)
+    # State, set by __post_init__ (mypyc's compiled dataclasses leave init=False defaults unset).
+    cycle_energy_j: float = field(init=False)
+    total_energy_j: float = field(init=False)
     # The latest cycles only: the service runs for months (about 2,300 cycles a day).
-    completed_cycles_j: deque[float] = field(
-        default_factory=lambda: deque(maxlen=COMPLETED_CYCLES_KEPT), init=False
-    )
-    completed_cycles: int = field(default=0, init=False)  # all of them, kept or not
+    completed_cycles_j: deque[float] = field(init=False)
+    completed_cycles: int = field(init=False)  # all of them, kept or not
     # (start, end) of each kept cycle, beside completed_cycles_j: the times phase entered
     # loading; start None for the stretch before the first loading (no cycle start seen).
-    completed_cycles_t: deque[tuple[float | None, float]] = field(
-        default_factory=lambda: deque(maxlen=COMPLETED_CYCLES_KEPT), init=False
-    )
-    cycle_start_t: float | None = field(default=None, init=False)
-    _last_t: float | None = field(default=None, init=False, repr=False)
-    _last_speed: float | None = field(default=None, init=False, repr=False)
-    _last_phase: str | None = field(default=None, init=False, repr=False)
-    _omega: float | None = field(default=None, init=False, repr=False)  # engine speed estimate
+    completed_cycles_t: deque[tuple[float | None, float]] = field(init=False)
+    cycle_start_t: float | None = field(init=False)
+    _last_t: float | None = field(init=False, repr=False)
+    _last_speed: float | None = field(init=False, repr=False)
+    _last_phase: str | None = field(init=False, repr=False)
+    _omega: float | None = field(init=False, repr=False)  # engine speed estimate
+
+    def __post_init__(self) -> None:
+        self.cycle_energy_j = 0.0
+        self.total_energy_j = 0.0
+        self.completed_cycles_j = deque(maxlen=COMPLETED_CYCLES_KEPT)
+        self.completed_cycles = 0
+        self.completed_cycles_t = deque(maxlen=COMPLETED_CYCLES_KEPT)
+        self.cycle_start_t = None
+        self._last_t = None
+        self._last_speed = None
+        self._last_phase = None
+        self._omega = None
 
     @property
     def engine_speed_rpm(self) -> float:
