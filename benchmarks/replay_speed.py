@@ -16,6 +16,11 @@ of `--runs`:
 - batch + crdnn_stream: the same with the streaming model, when
   models/crdnn_stream.onnx exists (target >= 30x naive);
 
+- the two batch rows again with the per-tick modules compiled by mypyc (setup.py's
+  CAN_GATEWAY_NATIVE=1 build; tools/native_build.py makes the copy under build/native
+  once, some 2.5 min), each run in a child process that imports the copy
+  (`--native off` leaves them out);
+
 then checks that the batch and the stream engine write byte-identical
 decisions and tx logs for this log, and with `--memory-hours H` replays an
 H-hour log (cached too) with the batch engine in a child process and prints
@@ -60,6 +65,51 @@ def todays_replay(log: Path, model: str | None) -> tuple[float, int]:
     return time.perf_counter() - start, stats.decisions
 
 
+NATIVE_CHILD = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from can_gateway.bench.replay import replay_once
+assert replay_once.__module__ == "can_gateway.bench.replay"
+import can_gateway.pipeline
+assert can_gateway.pipeline.__file__.endswith(".so"), can_gateway.pipeline.__file__
+wall, decisions = replay_once(Path(sys.argv[2]), sys.argv[3] or None, "batch")
+print(wall, decisions)
+"""
+
+
+def native_replay(native: Path, log: Path, model: str | None) -> tuple[float, int]:
+    """(wall s, decisions) of replay_once in a child that imports the compiled copy."""
+    out = subprocess.run(
+        [sys.executable, "-c", NATIVE_CHILD, str(native), str(log), model or ""],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    return float(out[-2]), int(out[-1])
+
+
+def native_copy(option: str) -> Path | None:
+    """The compiled copy (built if need be), or None with the reason printed."""
+    if option == "off":
+        return None
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from native_build import build
+    finally:
+        sys.path.remove(str(ROOT / "tools"))
+    try:
+        import mypyc  # noqa: F401
+    except ImportError:
+        print("native: mypyc (pip install mypy) not there, not measured")
+        return None
+    try:
+        return build(ROOT / "build" / "native" if option == "auto" else Path(option))
+    except SystemExit as exc:
+        print(f"native: not measured ({exc})")
+        return None
+
+
 def cached_log(directory: Path, hours: float, seed: int) -> tuple[Path, float]:
     """A simulated log of `hours` machine hours, written once (path, machine seconds)."""
     from can_gateway.bench.replay import simulated_log
@@ -102,6 +152,11 @@ def main() -> int:
         default=Path(os.environ.get("CAN_GATEWAY_BENCH_DIR", "/work/runs/batch")),
         help="where the simulated logs are cached",
     )
+    parser.add_argument(
+        "--native",
+        default="auto",
+        help="directory of the compiled copy (auto: build/native, built if need be); off: no native rows",
+    )
     args = parser.parse_args()
 
     from can_gateway.bench.replay import naive_replay_once, replay_once
@@ -126,6 +181,16 @@ def main() -> int:
         runs.append(
             ("batch engine, crdnn_stream", lambda: replay_once(log, str(stream_model), "batch"))
         )
+    native = native_copy(args.native)
+    if native is not None:
+        runs.append(("batch, windowed, native", lambda: native_replay(native, log, args.model)))
+        if stream_model.exists():
+            runs.append(
+                (
+                    "batch, crdnn_stream, native",
+                    lambda: native_replay(native, log, str(stream_model)),
+                )
+            )
     walls: dict[str, list[float]] = {name: [] for name, _ in runs}
     for r in range(args.runs):  # alternated, so load changes hit every row alike
         for name, fn in runs:
@@ -148,6 +213,17 @@ def main() -> int:
         print(f"crdnn_stream batch vs naive: {med['naive loop'] / stream:.2f}x (target >= 30x)")
     else:
         print("crdnn_stream: models/crdnn_stream.onnx not there, not measured")
+    if "batch, windowed, native" in med:
+        print(
+            f"native: windowed {today / med['batch, windowed, native']:.2f}x today's replay"
+            f" (target >= 3x)"
+            + (
+                f", crdnn_stream {med['naive loop'] / med['batch, crdnn_stream, native']:.2f}x"
+                " naive (target >= 30x)"
+                if "batch, crdnn_stream, native" in med
+                else ""
+            )
+        )
 
     same = []
     for engine in ("batch", "stream"):

@@ -7,9 +7,11 @@
 #   /etc/systemd/network/80-can0.link     name and TX queue of can0
 # then enables systemd-networkd and the service when systemd is running.
 #
-# Usage: [PYTHON=/usr/bin/python3] deploy/install.sh [--metrics] [--no-venv] [--no-start] [--destdir DIR] [SOURCE]
+# Usage: [PYTHON=/usr/bin/python3] deploy/install.sh [--metrics] [--native] [--no-venv] [--no-start] [--destdir DIR] [SOURCE]
 #   SOURCE     checkout or wheel to install (default: this checkout)
 #   --metrics  also install the metrics extra and the metrics drop-in
+#   --native   compile the per-tick modules with mypyc (same answers, about half the
+#              CPU per tick; needs gcc and python3-dev, some 3 min; SOURCE a checkout)
 #   --no-venv  only the system files (the venv is already there, or built elsewhere)
 #   --no-start install the files, do not enable or start anything
 #   --destdir  stage everything under DIR (packaging, tests); implies --no-start
@@ -20,16 +22,18 @@ SOURCE=$(cd "$HERE/.." && pwd)
 PREFIX=/opt/can-gateway
 DESTDIR=""
 METRICS=0
+NATIVE=0
 VENV=1
 START=1
 
 while [ $# -gt 0 ]; do
     case "$1" in
         --metrics) METRICS=1; shift ;;
+        --native) NATIVE=1; shift ;;
         --no-venv) VENV=0; shift ;;
         --no-start) START=0; shift ;;
         --destdir) DESTDIR=${2:?--destdir needs a directory}; START=0; shift 2 ;;
-        -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
         -*) echo "install.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
         *) SOURCE=$1; shift ;;
     esac
@@ -57,7 +61,20 @@ if [ "$VENV" = 1 ]; then
     [ "$METRICS" = 1 ] && spec="$SOURCE[metrics]"
     # Not editable: the service must not depend on a checkout; the DBC and the
     # models land in $venv/share/can-gateway, where can_gateway.paths finds them.
-    "$venv/bin/pip" install -q "$spec"
+    if [ "$NATIVE" = 1 ]; then
+        [ -d "$SOURCE" ] || die "--native builds from a checkout, not from $SOURCE"
+        command -v gcc >/dev/null || die "--native needs a C compiler (apt-get install gcc python3-dev)"
+        # mypyc comes with mypy; it is needed to build only, so it leaves again afterwards.
+        "$venv/bin/pip" install -q mypy "setuptools>=68" wheel
+        CAN_GATEWAY_NATIVE=1 "$venv/bin/pip" install -q --no-build-isolation "$spec" \
+            || die "the native build failed (is python3-dev installed?); without --native it installs pure Python"
+        "$venv/bin/pip" uninstall -q -y mypy
+        "$venv/bin/python" -c 'import can_gateway.pipeline as p, sys; sys.exit(not p.__file__.endswith(".so"))' \
+            || die "the native build installed no compiled modules"
+        say "native: per-tick modules compiled with mypyc"
+    else
+        "$venv/bin/pip" install -q "$spec"
+    fi
     # The unit sets PYTHONDONTWRITEBYTECODE (the venv is read-only to the
     # service), so compile once here, or every start pays for it.
     "$venv/bin/python" -m compileall -q "$venv/lib" >/dev/null || true
