@@ -19,6 +19,7 @@ from setuptools import setup
 # The modules every 50 Hz tick runs through (frames, monitor, features, guard,
 # supervisor, strategy, shaft account, encoding); tools/native_build.py uses this list.
 NATIVE_MODULES = [
+    "can_gateway/adapters/fast_codec.py",
     "can_gateway/core/e2e.py",
     "can_gateway/core/energy.py",
     "can_gateway/core/features.py",
@@ -28,6 +29,8 @@ NATIVE_MODULES = [
     "can_gateway/core/supervisor.py",
     "can_gateway/pipeline.py",
     "can_gateway/engine/batch.py",
+    "can_gateway/engine/decode.py",
+    "can_gateway/replay.py",
 ]
 
 

@@ -732,15 +732,19 @@ class Pipeline:
         energy_kj = min(250, max(0, round(recovered_kj)))
         # Commands repeat a handful of value sets: remember whole frames (counter included).
         key = (int(phase), regen, confidence_pct, power, fault_value, energy_kj, self._counter)
-        values = {
-            "Phase": int(phase),
-            "RegenEnable": 1 if regen else 0,
-            "PhaseConfidence": confidence_pct,
-            "RegenPowerLimit": power,
-            "FaultCode": fault_value,
-            "RecoveredEnergyCycle": energy_kj,
-        }
-        data = self._encode_frame(COMMAND_MESSAGE, self.command_id, key, values, self._counter)
+        data = self._command_cache.get(key)
+        if data is not None:  # the frame as encoded before: no values to build
+            self.counters.frames_out += 1
+        else:
+            values = {
+                "Phase": int(phase),
+                "RegenEnable": 1 if regen else 0,
+                "PhaseConfidence": confidence_pct,
+                "RegenPowerLimit": power,
+                "FaultCode": fault_value,
+                "RecoveredEnergyCycle": energy_kj,
+            }
+            data = self._encode_frame(COMMAND_MESSAGE, self.command_id, key, values, self._counter)
         if data is None:
             return None
         self._counter = (self._counter + 1) & 0x0F
@@ -751,16 +755,22 @@ class Pipeline:
         assert self.engine_command_id is not None
         speed = min(8031.875, max(0.0, round(request.speed_rpm * 8.0) / 8.0))
         key = (ENGINE_REQUEST_MESSAGE, int(request.mode), speed, self._engine_counter)
-        values = {
-            "EngOverrideCtrlMode": int(request.mode),
-            "EngRqedSpeedCtrlConditions": 0,  # transient optimized, driveline disengaged
-            "OverrideCtrlModePriority": 3,  # low: any other controller's request wins
-            "EngRqedSpeed_SpeedLimit": speed,
-            "TSC1TransmissionRate": 6,  # 20 ms
-            "TSC1ControlPurpose": 31,  # temporary powertrain control
-        }
         can_id = self.engine_command_id
-        data = self._encode_frame(ENGINE_REQUEST_MESSAGE, can_id, key, values, self._engine_counter)
+        data = self._command_cache.get(key)
+        if data is not None:  # as in _encode_command
+            self.counters.frames_out += 1
+        else:
+            values = {
+                "EngOverrideCtrlMode": int(request.mode),
+                "EngRqedSpeedCtrlConditions": 0,  # transient optimized, driveline disengaged
+                "OverrideCtrlModePriority": 3,  # low: any other controller's request wins
+                "EngRqedSpeed_SpeedLimit": speed,
+                "TSC1TransmissionRate": 6,  # 20 ms
+                "TSC1ControlPurpose": 31,  # temporary powertrain control
+            }
+            data = self._encode_frame(
+                ENGINE_REQUEST_MESSAGE, can_id, key, values, self._engine_counter
+            )
         if data is None:
             return None
         self._engine_counter = (self._engine_counter + 1) % e2e.J1939_71_COUNTER_MODULO

@@ -11,10 +11,12 @@ cli/replay.py only parses arguments and prints.
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -187,6 +189,25 @@ def uses_batch_engine(pipeline: Any, log: Path, realtime: bool = False) -> bool:
     return isinstance(pipeline, BatchPipeline) and not realtime and log.suffix.lower() == ".log"
 
 
+@contextmanager
+def cyclic_gc_paused(paused: bool = True) -> Iterator[None]:
+    """Python's cyclic garbage collector off for an unpaced replay, back on afterwards.
+
+    Replay allocates and frees millions of small containers (ticks, decisions, rows) a
+    machine hour, freed by reference counting; the collector's passes over them found
+    nothing and cost 7-10 % of the wall time. What cycles replay does make (a stored
+    exception and its traceback) are few and collected when it is switched back on.
+    """
+    if not paused or not gc.isenabled():
+        yield
+        return
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+
+
 def replay_log(
     pipeline: Any,
     log: str | Path,
@@ -209,24 +230,29 @@ def replay_log(
 
     path = Path(log)
     if not uses_batch_engine(pipeline, path, realtime):
-        return replay_frames(
-            pipeline,
-            read_frames(path, progress, notes),
-            on_decision=on_decision,
-            on_command=on_command,
-            realtime=realtime,
-            batch=1 if realtime else REPLAY_BATCH,
-            overlap=overlap and not realtime,
-        )
+        with cyclic_gc_paused(not realtime):
+            return replay_frames(
+                pipeline,
+                read_frames(path, progress, notes),
+                on_decision=on_decision,
+                on_command=on_command,
+                realtime=realtime,
+                batch=1 if realtime else REPLAY_BATCH,
+                overlap=overlap and not realtime,
+            )
     from can_gateway.engine.batch import replay_arrays
     from can_gateway.engine.candump import read_candump_arrays
 
     stats = ReplayStats()
     wall0 = time.monotonic()
     emit = _Results(pipeline, stats, on_decision, on_command)
-    stats.first_t, stats.last_t = replay_arrays(
-        pipeline, read_candump_arrays(path, progress=progress, notes=notes), emit, overlap=overlap
-    )
+    with cyclic_gc_paused():
+        stats.first_t, stats.last_t = replay_arrays(
+            pipeline,
+            read_candump_arrays(path, progress=progress, notes=notes),
+            emit,
+            overlap=overlap,
+        )
     stats.wall_s = time.monotonic() - wall0
     stats.events = pipeline.drain_events()
     return stats

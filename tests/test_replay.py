@@ -199,3 +199,45 @@ def test_overlapped_replay_gives_the_same_decisions_and_restores_the_gil_switch_
     assert decisions[True] == decisions[False] and len(decisions[True]) > 1000
     assert OVERLAP_SWITCH_INTERVAL_S in seen  # it was in force while overlapped
     assert sys.getswitchinterval() == before
+
+
+@pytest.mark.parametrize("engine", ["batch", "stream"])
+def test_unpaced_replay_pauses_the_cyclic_gc_and_switches_it_back_on(bus_log, model_path, engine):
+    """Speed only: the collector is off while a log replays unpaced, on again afterwards
+    (also after an error), and the decisions are those of a replay with it on."""
+    import gc
+
+    from can_gateway.config import Settings
+    from can_gateway.replay import cyclic_gc_paused, pipeline_for, replay_log
+
+    path, _, _ = bus_log
+    assert gc.isenabled()
+    runs: dict[bool, list[dict]] = {}
+    states: list[bool] = []
+    for paused in (True, False):
+        out: list[dict] = []
+
+        def on_decision(d: dict, out: list[dict] = out) -> None:
+            states.append(gc.isenabled())
+            out.append(d)
+
+        pipeline = pipeline_for(Settings(), model_path, engine)
+        if paused:
+            replay_log(pipeline, path, on_decision=on_decision)
+            assert not any(states) and len(out) > 1000  # off throughout
+        else:  # the reference: the same replay with the collector on
+            import can_gateway.replay as replay_module
+
+            real = replay_module.cyclic_gc_paused
+            replay_module.cyclic_gc_paused = lambda paused=True: real(False)  # type: ignore[assignment]
+            try:
+                replay_log(pipeline, path, on_decision=on_decision)
+            finally:
+                replay_module.cyclic_gc_paused = real
+        runs[paused] = out
+        assert gc.isenabled()
+    assert runs[True] == runs[False]
+    with pytest.raises(RuntimeError), cyclic_gc_paused():
+        assert not gc.isenabled()
+        raise RuntimeError("boom")
+    assert gc.isenabled()
