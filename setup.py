@@ -4,7 +4,10 @@ The compiled modules are the same source, so live, replay and the tests' answers
 not change (tests/test_native.py holds the two byte for byte); they run about twice as
 fast. Plain `pip install .` (and every editable install) stays pure Python. To build:
 
-    pip install mypy && CAN_GATEWAY_NATIVE=1 pip install --no-build-isolation .
+    pip install . mypy && CAN_GATEWAY_NATIVE=1 pip install --no-build-isolation --no-deps --force-reinstall .
+
+(mypyc type-checks the modules against the installed dependencies, numpy's stubs
+among them, hence the plain install first.)
 
 It needs a C compiler and the Python headers (apt-get install gcc python3-dev).
 Everything else about the package is in pyproject.toml.

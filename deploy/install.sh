@@ -61,19 +61,19 @@ if [ "$VENV" = 1 ]; then
     [ "$METRICS" = 1 ] && spec="$SOURCE[metrics]"
     # Not editable: the service must not depend on a checkout; the DBC and the
     # models land in $venv/share/can-gateway, where can_gateway.paths finds them.
+    "$venv/bin/pip" install -q "$spec"
     if [ "$NATIVE" = 1 ]; then
         [ -d "$SOURCE" ] || die "--native builds from a checkout, not from $SOURCE"
         command -v gcc >/dev/null || die "--native needs a C compiler (apt-get install gcc python3-dev)"
-        # mypyc comes with mypy; it is needed to build only, so it leaves again afterwards.
+        # mypyc comes with mypy; it type-checks against the dependencies installed just
+        # above, and is needed to build only, so it leaves again afterwards.
         "$venv/bin/pip" install -q mypy "setuptools>=68" wheel
-        CAN_GATEWAY_NATIVE=1 "$venv/bin/pip" install -q --no-build-isolation "$spec" \
+        CAN_GATEWAY_NATIVE=1 "$venv/bin/pip" install -q --no-build-isolation --no-deps --force-reinstall "$SOURCE" \
             || die "the native build failed (is python3-dev installed?); without --native it installs pure Python"
         "$venv/bin/pip" uninstall -q -y mypy
         "$venv/bin/python" -c 'import can_gateway.pipeline as p, sys; sys.exit(not p.__file__.endswith(".so"))' \
             || die "the native build installed no compiled modules"
         say "native: per-tick modules compiled with mypyc"
-    else
-        "$venv/bin/pip" install -q "$spec"
     fi
     # The unit sets PYTHONDONTWRITEBYTECODE (the venv is read-only to the
     # service), so compile once here, or every start pays for it.

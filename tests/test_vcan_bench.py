@@ -54,16 +54,26 @@ def test_only_the_measured_window_counts():
     assert found["samples"] == 10 and found["commands"] == 10
 
 
-def _bench_dir(tmp_path, gateway_us: float, naive_us: float, cpu: dict[str, float]):
+def _bench_dir(
+    tmp_path,
+    gateway_us: float,
+    naive_us: float,
+    cpu: dict[str, float],
+    native_us: float | None = None,
+):
     directory = tmp_path / "bench"
     vcan.plan(
         directory,
         model=tmp_path / "m.onnx",
         settings=tmp_path / "s.toml",
         machine_log=tmp_path / "bus.log",
+        native=tmp_path / "native" if native_us is not None else None,
     )
     runs = []
-    for kind, answer in (("gateway", gateway_us), ("naive", naive_us)):
+    kinds = [("gateway", gateway_us), ("naive", naive_us)]
+    if native_us is not None:
+        kinds.append(("gateway_native", native_us))
+    for kind, answer in kinds:
         for load in (0.0, 0.5, 1.0):
             name = f"capture_{kind}_{round(100 * load)}.log"
             (directory / name).write_text("\n".join(_capture(50, answer * (1 + load))) + "\n")
@@ -100,6 +110,26 @@ def test_report_has_the_acceptance_keys_and_judges_them(tmp_path):
 
     slower = vcan.report(_bench_dir(tmp_path, 900.0, 400.0, {"gateway": 0.1, "naive": 0.4}))
     assert slower["accepted"] is False and slower["p99_ratio_gateway_to_naive"] > 1
+
+
+def test_the_native_gateway_runs_the_same_command_from_the_compiled_copy(tmp_path):
+    directory = _bench_dir(
+        tmp_path, 400.0, 900.0, {"gateway": 0.2, "naive": 0.4, "gateway_native": 0.1}, 300.0
+    )
+    pipelines = json.loads((directory / "plan.json").read_text())["pipelines"]
+    assert pipelines["gateway_native"]["command"] == pipelines["gateway"]["command"]
+    assert pipelines["gateway_native"]["env"] == {
+        "PYTHONPATH": str((tmp_path / "native").resolve())
+    }
+    assert "env" not in pipelines["gateway"]  # the pure one runs as installed
+    figures = vcan.report(directory)
+    assert figures["gateway_native_p99_us"] == pytest.approx(600.0, abs=0.5)
+    assert figures["gateway_native_cpu_percent"] == pytest.approx(20.0)
+    assert figures["cpu_ratio_gateway_native_to_naive"] == pytest.approx(0.25)
+    assert figures["p99_ratio_gateway_native_to_naive"] == pytest.approx(600 / 1800, abs=1e-3)
+    assert figures["gateway_native_kept_up"] is True
+    assert figures["gateway_cpu_percent"] == pytest.approx(40.0)  # the pure gateway's own
+    assert len([r for r in figures["runs"] if r["load_requested_percent"] == 100]) == 3
 
 
 def test_a_gateway_that_answered_few_samples_is_not_accepted(tmp_path):

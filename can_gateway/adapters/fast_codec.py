@@ -219,7 +219,7 @@ class FastCodec:
         raw = layout.padding
         for s in layout.raw_signals:
             if s.name == "Counter":
-                value: float = counter
+                value: float = float(counter)  # exact: a 4-bit counter
             elif s.name == "Checksum":
                 continue
             else:

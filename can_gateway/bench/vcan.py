@@ -79,8 +79,13 @@ def plan(
     duration_s: float = DURATION_S,
     profile_s: float = 0.0,
     channel: str = "vcan0",
+    native: Path | None = None,
 ) -> dict[str, Any]:
-    """What the guest runs: the commands, the capture filters and the loads."""
+    """What the guest runs: the commands, the capture filters and the loads.
+
+    `native`: a compiled copy of the package (tools/native_build.py); the gateway then
+    runs a second time from it, as `gateway_native`, in the same guest run.
+    """
     from can_gateway.adapters.bus import PGN_MASK
     from can_gateway.adapters.codec import Codec
     from can_gateway.core.signals import COMMAND_MESSAGE, MACHINE_MESSAGES
@@ -134,6 +139,14 @@ def plan(
             },
         },
     }
+    if native is not None:
+        pipelines: dict[str, Any] = spec["pipelines"]  # type: ignore[assignment]
+        gateway = pipelines["gateway"]
+        pipelines["gateway_native"] = {
+            "command": gateway["command"],
+            "ready": gateway["ready"],
+            "env": {"PYTHONPATH": str(native.resolve())},
+        }
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "plan.json").write_text(json.dumps(spec, indent=1))
     return spec
@@ -299,7 +312,10 @@ def measure(directory: Path) -> list[dict[str, Any]]:
         for kind, pipeline in spec["pipelines"].items():
             with (directory / f"{kind}.log").open("wb") as out:
                 procs[kind] = subprocess.Popen(
-                    pipeline["command"], stdout=out, stderr=subprocess.STDOUT
+                    pipeline["command"],
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                    env={**os.environ, **pipeline.get("env", {})},
                 )
         for kind, pipeline in spec["pipelines"].items():
             _wait_for_line(
@@ -424,7 +440,7 @@ def report(directory: Path) -> dict[str, Any]:
         )
     out: dict[str, Any] = {"runs": per_run, "pipelines": measured["pipelines"]}
     full = {r["pipeline"]: r for r in per_run if r["load_requested_percent"] == 100}
-    for kind in ("gateway", "naive"):
+    for kind in ("gateway", "gateway_native", "naive"):
         if kind in full:
             out[f"{kind}_p50_us"] = full[kind]["p50_us"]
             out[f"{kind}_p99_us"] = full[kind]["p99_us"]
@@ -446,6 +462,13 @@ def report(directory: Path) -> dict[str, Any]:
             and (n["p99_us"] is None or g["p99_us"] <= n["p99_us"])
             and g["cpu_percent"] <= n["cpu_percent"]
         )
+    if {"gateway_native", "naive"} <= full.keys():  # the compiled modules, same guest run
+        g, n = full["gateway_native"], full["naive"]
+        if g["p99_us"] and n["p99_us"]:
+            out["p99_ratio_gateway_native_to_naive"] = round(g["p99_us"] / n["p99_us"], 3)
+        if n["cpu_percent"]:
+            out["cpu_ratio_gateway_native_to_naive"] = round(g["cpu_percent"] / n["cpu_percent"], 3)
+        out["gateway_native_kept_up"] = _kept_up(g)
     out["measured"] = {
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime(measured["runs"][0]["from"]))
         if measured["runs"]
@@ -478,6 +501,11 @@ def main(argv: list[str] | None = None) -> int:
     p_plan.add_argument(
         "--profile", type=float, default=0.0, help="py-spy seconds after the full-load window"
     )
+    p_plan.add_argument(
+        "--native",
+        type=Path,
+        help="compiled copy of the package (tools/native_build.py): also run the gateway from it",
+    )
     p_measure = steps.add_parser("measure", help="guest: run the plan")
     p_measure.add_argument("directory", type=Path)
     p_report = steps.add_parser("report", help="host: figures from the captures")
@@ -492,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
             machine_log=args.machine_log,
             duration_s=args.seconds,
             profile_s=args.profile,
+            native=args.native,
         )
     elif args.step == "measure":
         measure(args.directory)

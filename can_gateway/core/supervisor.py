@@ -530,10 +530,15 @@ class PhaseSupervisor:
         )
 
     def _decide_pending(self, sample: _Arrival) -> SupervisedPhase:
-        later = self._pending
-        forced = next((p.fault for p in later if p.fault is not None), None)
-        lookahead = tuple(p.evidence for p in later) if forced is None else ()
-        return self._decide(sample, forced, lookahead)
+        # Loops, not generators: this runs every sample (and compiles to plain C loops).
+        forced: FaultCode | None = None
+        evidence: list[tuple[float, float, float, float] | None] = []
+        for p in self._pending:
+            if p.fault is not None:
+                forced = p.fault
+                break
+            evidence.append(p.evidence)
+        return self._decide(sample, forced, tuple(evidence) if forced is None else ())
 
     def _decide(
         self,
@@ -730,7 +735,9 @@ class PhaseSupervisor:
             return None, False
         if type(probabilities) is list and len(probabilities) == len(KNOWN_PHASES):
             values = probabilities  # the pipeline's rows (ndarray.tolist() once per batch)
-            if not all(type(v) is float for v in values):
+            if not (
+                type(values[0]) is float and type(values[1]) is float and type(values[2]) is float
+            ):
                 return None, False
         else:
             try:
