@@ -71,7 +71,7 @@ if [ "$VENV" = 1 ]; then
         CAN_GATEWAY_NATIVE=1 "$venv/bin/pip" install -q --no-build-isolation --no-deps --force-reinstall "$SOURCE" \
             || die "the native build failed (is python3-dev installed?); without --native it installs pure Python"
         "$venv/bin/pip" uninstall -q -y mypy
-        "$venv/bin/python" -c 'import can_gateway.pipeline as p, sys; sys.exit(not p.__file__.endswith(".so"))' \
+        "$venv/bin/can-gateway" --version | grep -q '(native)' \
             || die "the native build installed no compiled modules"
         say "native: per-tick modules compiled with mypyc"
     fi

@@ -77,3 +77,4 @@ def test_python_dash_m_entry_point_runs() -> None:
     )
     assert proc.returncode == 0
     assert proc.stdout.startswith("can-gateway ")
+    assert proc.stdout.rstrip().endswith("(pure Python)")  # the checkout is never compiled

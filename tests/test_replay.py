@@ -229,7 +229,7 @@ def test_unpaced_replay_pauses_the_cyclic_gc_and_switches_it_back_on(bus_log, mo
             import can_gateway.replay as replay_module
 
             real = replay_module.cyclic_gc_paused
-            replay_module.cyclic_gc_paused = lambda paused=True: real(False)  # type: ignore[assignment]
+            replay_module.cyclic_gc_paused = lambda paused=True, real=real: real(False)  # type: ignore[assignment]
             try:
                 replay_log(pipeline, path, on_decision=on_decision)
             finally:

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 from typing import Protocol, cast
 
-from can_gateway import __version__
+from can_gateway import __version__, build_kind
 
 # command name -> (module, one-line help, extra that provides its optional dependencies)
 COMMANDS: dict[str, tuple[str, str, str | None]] = {
@@ -100,7 +100,9 @@ def _top_parser() -> argparse.ArgumentParser:
         + "\n\n'can-gateway COMMAND --help' for a command's options.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--version", action="version", version=f"can-gateway {__version__}")
+    parser.add_argument(
+        "--version", action="version", version=f"can-gateway {__version__} ({build_kind()})"
+    )
     parser.add_argument("command", nargs="?", help="the command to run")
     parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return parser
