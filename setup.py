@@ -1,8 +1,9 @@
 """Build hook: with CAN_GATEWAY_NATIVE=1 the per-tick modules are compiled with mypyc.
 
 The compiled modules are the same source, so live, replay and the tests' answers do
-not change (tests/test_native.py holds the two byte for byte); they run about twice as
-fast. Plain `pip install .` (and every editable install) stays pure Python. To build:
+not change (tests/test_native.py holds the two byte for byte); replay runs up to 1.8x
+as fast (docs/performance.md). Plain `pip install .` (and every editable install)
+stays pure Python. To build:
 
     pip install . mypy && CAN_GATEWAY_NATIVE=1 pip install --no-build-isolation --no-deps --force-reinstall .
 

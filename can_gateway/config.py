@@ -11,13 +11,18 @@ import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from can_gateway.mapping import MappingSettings
 
 ENV_PREFIX = "CAN_GATEWAY_"
+# Variables of the prefix that are not settings: the config file's path, the native
+# build's switch (setup.py), the native test's and the benchmarks' directories.
+NOT_SETTINGS_ENV: Final = frozenset(
+    ENV_PREFIX + name for name in ("CONFIG", "NATIVE", "NATIVE_DIR", "BENCH_DIR")
+)
 
 
 class ConfigError(ValueError):
@@ -243,7 +248,7 @@ def _env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
     """CAN_GATEWAY_SECTION__KEY=value -> {"section": {"key": value}} (values parsed by pydantic)."""
     tree: dict[str, Any] = {}
     for name, value in environ.items():
-        if not name.startswith(ENV_PREFIX) or name == ENV_PREFIX + "CONFIG":
+        if not name.startswith(ENV_PREFIX) or name in NOT_SETTINGS_ENV:
             continue
         path = name[len(ENV_PREFIX) :].lower().split("__")
         if len(path) != 2 or not all(path):

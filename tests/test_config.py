@@ -19,6 +19,18 @@ def test_defaults_without_file_or_environment():
     assert s.gateway.input_timeout_s == 0.06 and s.model.threads == 1
 
 
+def test_the_build_and_tool_variables_are_no_settings():
+    # CAN_GATEWAY_NATIVE=1 left exported after a native build must not stop the service
+    tools = {
+        "CAN_GATEWAY_NATIVE": "1",
+        "CAN_GATEWAY_NATIVE_DIR": "/x",
+        "CAN_GATEWAY_BENCH_DIR": "/y",
+    }
+    assert load_settings(environ=tools) == Settings()
+    with pytest.raises(ConfigError, match="CAN_GATEWAY_NATIVES"):  # a typo is still one
+        load_settings(environ={"CAN_GATEWAY_NATIVES": "1"})
+
+
 def test_file_then_environment(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(

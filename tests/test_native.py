@@ -8,8 +8,11 @@ kept by source hash in $CAN_GATEWAY_NATIVE_DIR or a temporary directory),
 replays logs in a child process that imports that copy, and compares its
 decisions JSONL and TX logs with this process's pure-Python replay. The logs: a
 clean one and two damaged in every way tests/test_engines.py knows (gaps, CRC
-errors, counter jumps, clocks stepping back, error frames, foreign frames); the
-models: the shipped windowed one and crdnn_stream; both engines.
+errors, counter jumps, clocks stepping back, error frames, foreign frames) with
+the shipped windowed model and crdnn_stream, both engines; the damaged one again
+with the other regeneration scope and TSC1 off; and the integrator example (its
+own DBC layout through a mapping). Every run is `can-gateway replay` as a user
+types it.
 
 Marked `native` (not in the default run: it needs mypy, gcc and the Python
 headers); .ci/run runs it as its own stage.
@@ -39,18 +42,15 @@ pytestmark = [
 
 # Runs in the child: the compiled copy first on sys.path, every native module compiled.
 CHILD = """
-import json, sys
+import json, sys, importlib
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-import importlib
-from can_gateway.bench.replay import replay_once
 jobs = json.loads(Path(sys.argv[2]).read_text())
-modules = {}
-for name in jobs["modules"]:
-    module = importlib.import_module(name)
-    modules[name] = module.__file__
-for job in jobs["runs"]:
-    replay_once(Path(job["log"]), job["model"], job["engine"], Path(job["out"]), Path(job["tx"]))
+modules = {name: importlib.import_module(name).__file__ for name in jobs["modules"]}
+from can_gateway.cli import main
+for args in jobs["runs"]:
+    if main(args) != 0:
+        raise SystemExit(f"replay failed: {args}")
 print(json.dumps(modules))
 """
 
@@ -95,46 +95,79 @@ def _modules() -> list[str]:
     return [m.removesuffix(".py").replace("/", ".") for m in native_modules()]
 
 
-def test_compiled_replay_is_byte_identical(
-    native_dir: Path, logs: list[Path], tmp_path: Path
-) -> None:
-    from can_gateway.bench.replay import replay_once
-
-    models: list[str | None] = [None]
+def _replays(logs: list[Path], tmp_path: Path) -> list[tuple[str, list[str]]]:
+    """(tag, `can-gateway replay` arguments without --out/--tx-log) of every run."""
+    other = tmp_path / "other.toml"
+    other.write_text('[strategy]\nscope = "loaded_forward"\n\n[engine]\ntsc1 = false\n')
+    runs: list[tuple[str, list[str]]] = []
+    models = [("windowed", [])]
     if STREAM_MODEL.exists():
-        models.append(str(STREAM_MODEL))
-    runs = []
+        models.append(("stream", ["--model", str(STREAM_MODEL)]))
     for log in logs:
-        for model in models:
+        for model, model_args in models:
             for engine in ("batch", "stream"):
-                tag = f"{log.stem}.{'stream' if model else 'windowed'}.{engine}"
                 runs.append(
-                    {
-                        "log": str(log),
-                        "model": model,
-                        "engine": engine,
-                        "out": str(tmp_path / f"{tag}.native.jsonl"),
-                        "tx": str(tmp_path / f"{tag}.native.tx"),
-                        "tag": tag,
-                    }
+                    (
+                        f"{log.stem}.{model}.{engine}",
+                        ["replay", str(log), "--engine", engine, *model_args],
+                    )
                 )
+    for engine in ("batch", "stream"):
+        runs.append(
+            (
+                f"other_settings.{engine}",
+                ["replay", str(logs[1]), "--engine", engine, "--config", str(other)],
+            )
+        )
+    integrator = ROOT / "examples" / "integrator"
+    runs.append(
+        (
+            "integrator",
+            ["replay", str(integrator / "bus.log"), "--config", str(integrator / "gateway.toml")],
+        )
+    )
+    return runs
+
+
+def test_compiled_replay_is_byte_identical(
+    native_dir: Path, logs: list[Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from can_gateway.cli import main
+
+    runs = _replays(logs, tmp_path)
+
+    def outputs(tag: str, kind: str) -> list[str]:
+        return [
+            "--out",
+            str(tmp_path / f"{tag}.{kind}.jsonl"),
+            "--tx-log",
+            str(tmp_path / f"{tag}.{kind}.tx"),
+            "--quiet",
+        ]
+
     jobs = tmp_path / "jobs.json"
-    jobs.write_text(json.dumps({"modules": _modules(), "runs": runs}))
+    jobs.write_text(
+        json.dumps(
+            {"modules": _modules(), "runs": [args + outputs(tag, "native") for tag, args in runs]}
+        )
+    )
+    # The integrator's gateway.toml names its DBC relative to the example directory.
     child = subprocess.run(
         [sys.executable, "-c", CHILD, str(native_dir), str(jobs)],
         capture_output=True,
         text=True,
-        cwd=tmp_path,
+        cwd=ROOT / "examples" / "integrator",
     )
     assert child.returncode == 0, child.stderr[-3000:]
     loaded = json.loads(child.stdout.strip().splitlines()[-1])
     # The child ran the compiled modules, not the source beside them.
     assert loaded and all(path.endswith(".so") for path in loaded.values()), loaded
 
-    for run in runs:
-        out, tx = tmp_path / f"{run['tag']}.jsonl", tmp_path / f"{run['tag']}.tx"
-        replay_once(Path(run["log"]), run["model"], run["engine"], out, tx)
-        native_out, native_tx = Path(run["out"]), Path(run["tx"])
-        assert out.stat().st_size > 0 and tx.stat().st_size > 0
-        assert native_out.read_bytes() == out.read_bytes(), f"{run['tag']}: decisions differ"
-        assert native_tx.read_bytes() == tx.read_bytes(), f"{run['tag']}: tx logs differ"
+    monkeypatch.chdir(ROOT / "examples" / "integrator")
+    for tag, args in runs:
+        assert main(args + outputs(tag, "pure")) == 0, tag
+        for suffix in ("jsonl", "tx"):
+            pure = (tmp_path / f"{tag}.pure.{suffix}").read_bytes()
+            native = (tmp_path / f"{tag}.native.{suffix}").read_bytes()
+            assert pure, f"{tag}: empty {suffix}"
+            assert native == pure, f"{tag}: the compiled build's {suffix} differs"
