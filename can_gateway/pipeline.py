@@ -461,6 +461,11 @@ class Pipeline:
         return self.decide(prepared, probabilities)
 
     @property
+    def tick_t(self) -> float:
+        """The time of the tick prepare() last took (a scorer called for that tick may read it)."""
+        return self._now
+
+    @property
     def decision_lag_s(self) -> float:
         """From a decision's `t` (the sample it is about) to the tick that made it: one period,
         the model's look-ahead and the supervisor's fixed lag."""

@@ -796,21 +796,41 @@ def _replay(pipeline: Any, frames: list[Any], batch: int) -> tuple[Any, Any, Any
     return np.array(ts), np.array(regen, dtype=bool), np.array(phases, dtype=np.int8)
 
 
+class _OracleScorer:
+    """The truth as the model's output: the one-hot phase of the sample being decided.
+
+    A window scorer called once per tick (batch 1): it reads the tick's time from the
+    pipeline, as prepare() derives the sample's time from it.
+    """
+
+    window = None  # any window length
+
+    def __init__(self, pipeline: Any, sim_t: Any, truth: Any) -> None:
+        import numpy as np
+
+        self.pipeline = pipeline
+        self.sim_t = sim_t
+        self.truth = truth
+        self._eye = np.eye(3)
+
+    def predict(self, windows: Any) -> Any:
+        import numpy as np
+
+        if len(windows) != 1:
+            raise ValueError("the oracle scores one tick at a time (batch 1)")
+        p = self.pipeline
+        sample_t = round(p.tick_t - p.period - p.spec.delay_s, 6)
+        i = int(np.clip(np.searchsorted(self.sim_t, sample_t - 0.01), 0, len(self.sim_t) - 1))
+        return self._eye[int(self.truth[i])][None, :]
+
+
 def _oracle(pipeline: Any, sim_t: Any, truth: Any) -> None:
-    """Replace the model by the truth: same pipeline, supervisor and strategy, perfect scores."""
-    import numpy as np
+    """Replace the model by the truth: same pipeline, supervisor and strategy, perfect scores.
 
-    eye = np.eye(3)
-
-    def tick(t: float) -> Any:
-        prepared = pipeline.prepare(t, 0)
-        probabilities = None
-        if prepared.window_row is not None:
-            i = int(np.clip(np.searchsorted(sim_t, prepared.sample_t - 0.01), 0, len(sim_t) - 1))
-            probabilities = eye[int(truth[i])]
-        return pipeline.decide(prepared, probabilities)
-
-    pipeline.tick = tick
+    The scorer is swapped, not a method: the compiled (native) Pipeline's methods are fixed.
+    """
+    pipeline.stream_scorer = None  # a streaming model's pipeline scores windows from now on
+    pipeline.scorer = _OracleScorer(pipeline, sim_t, truth)
 
 
 def _cost_dict(cost: Any) -> dict[str, Any]:
