@@ -447,14 +447,17 @@ def report(directory: Path) -> dict[str, Any]:
             out[f"{kind}_cpu_percent"] = full[kind]["cpu_percent"]
             out[f"{kind}_commands_per_sample"] = full[kind]["commands_per_sample"]
             out[f"{kind}_latencies"] = full[kind]["latencies"]  # how many the p99 is of
+    for kind in ("gateway", "gateway_native"):  # the compiled modules: same guest run
+        if {kind, "naive"} <= full.keys():
+            g, n = full[kind], full["naive"]
+            if g["p99_us"] and n["p99_us"]:
+                out[f"p99_ratio_{kind}_to_naive"] = round(g["p99_us"] / n["p99_us"], 3)
+            if n["cpu_percent"]:
+                out[f"cpu_ratio_{kind}_to_naive"] = round(g["cpu_percent"] / n["cpu_percent"], 3)
+            # a pipeline that answered only a few samples has no p99 worth comparing
+            out[f"{kind}_kept_up"] = _kept_up(g)
     if {"gateway", "naive"} <= full.keys():
         g, n = full["gateway"], full["naive"]
-        if g["p99_us"] and n["p99_us"]:
-            out["p99_ratio_gateway_to_naive"] = round(g["p99_us"] / n["p99_us"], 3)
-        if n["cpu_percent"]:
-            out["cpu_ratio_gateway_to_naive"] = round(g["cpu_percent"] / n["cpu_percent"], 3)
-        # a pipeline that answered only a few samples has no p99 worth comparing
-        out["gateway_kept_up"] = _kept_up(g)
         out["naive_kept_up"] = _kept_up(n)
         out["accepted"] = bool(
             out["gateway_kept_up"]
@@ -462,13 +465,6 @@ def report(directory: Path) -> dict[str, Any]:
             and (n["p99_us"] is None or g["p99_us"] <= n["p99_us"])
             and g["cpu_percent"] <= n["cpu_percent"]
         )
-    if {"gateway_native", "naive"} <= full.keys():  # the compiled modules, same guest run
-        g, n = full["gateway_native"], full["naive"]
-        if g["p99_us"] and n["p99_us"]:
-            out["p99_ratio_gateway_native_to_naive"] = round(g["p99_us"] / n["p99_us"], 3)
-        if n["cpu_percent"]:
-            out["cpu_ratio_gateway_native_to_naive"] = round(g["cpu_percent"] / n["cpu_percent"], 3)
-        out["gateway_native_kept_up"] = _kept_up(g)
     out["measured"] = {
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime(measured["runs"][0]["from"]))
         if measured["runs"]
