@@ -375,6 +375,13 @@ class Pipeline:
         self.last_decision: dict[str, Any] | None = None
         self.last_accepted: str | None = None  # message name of the last frame on_frame took
         self._now = 0.0
+        self._engine_setup()
+
+    def _engine_setup(self) -> None:
+        """What an engine's subclass adds to the pipeline once it is built (nothing here).
+
+        A hook rather than an overridden __init__: compiled (mypyc), a subclass's
+        super().__init__(*args, **kwargs) passes its keywords wrongly."""
 
     # ---------------------------------------------------------------- frames
     def on_frame(

@@ -32,14 +32,11 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
-from can_gateway.adapters.codec import Codec
 from can_gateway.adapters.fast_codec import FastCodec
-from can_gateway.adapters.stream_scorer import StreamScorer
-from can_gateway.config import Settings
-from can_gateway.core.features import DeferredFeatures, FeatureSpec
+from can_gateway.core.features import DeferredFeatures
 from can_gateway.engine.candump import FrameArrays
 from can_gateway.engine.decode import MessageDecoder, decode_candidates
-from can_gateway.pipeline import InputGuard, Pipeline, Scorer, TickDriver
+from can_gateway.pipeline import Pipeline, TickDriver
 
 BATCH_WINDOWS = 2048  # windows per model call (ONNX Runtime needs some 50 MB for its buffers)
 
@@ -82,43 +79,13 @@ class BatchPipeline(Pipeline):
 
     steady: SteadyFrame | None = None  # set by the engine for the next on_frame call only
 
-    # Pipeline's parameters spelt out: mypyc's compiled super().__init__(*args, **kwargs)
-    # hands the keyword dict to the first keyword-only parameter.
-    def __init__(
-        self,
-        config: Settings,
-        codec: Codec,
-        scorer: Scorer | None,
-        *,
-        spec: FeatureSpec,
-        stream_scorer: StreamScorer | None = None,
-        supervisor: Any | None = None,
-        strategy: Any | None = None,
-        monitor: Any | None = None,
-        perf_counter: Callable[[], float] | None = None,
-        on_inference: Callable[[float], None] | None = None,
-        on_sample: Callable[[float, list[float] | None], None] | None = None,
-        ood_guard: InputGuard | None = None,
-        max_batch: int = 256,
-    ) -> None:
-        super().__init__(
-            config,
-            codec,
-            scorer,
-            spec=spec,
-            stream_scorer=stream_scorer,
-            supervisor=supervisor,
-            strategy=strategy,
-            monitor=monitor,
-            perf_counter=perf_counter,
-            on_inference=on_inference,
-            on_sample=on_sample,
-            ood_guard=ood_guard,
-            max_batch=max_batch,
-        )
+    deferred: DeferredFeatures
+    _sequence_state: Any  # a streaming model's state after the last batch
+
+    def _engine_setup(self) -> None:
         self.deferred = DeferredFeatures(self.spec)
         self.features = self.deferred
-        self._sequence_state: Any = None  # a streaming model's state after the last batch
+        self._sequence_state = None
 
     def _fill(self, n: int) -> None:
         if n:
