@@ -744,10 +744,8 @@ class Pipeline:
         energy_kj = min(250, max(0, round(recovered_kj)))
         # Commands repeat a handful of value sets: remember whole frames (counter included).
         key = (int(phase), regen, confidence_pct, power, fault_value, energy_kj, self._counter)
-        data = self._command_cache.get(key)
-        if data is not None:  # the frame as encoded before: no values to build
-            self.counters.frames_out += 1
-        else:
+        data = self._cached_frame(key)
+        if data is None:  # values are built only for a frame not encoded before
             values = {
                 "Phase": int(phase),
                 "RegenEnable": 1 if regen else 0,
@@ -768,10 +766,8 @@ class Pipeline:
         speed = min(8031.875, max(0.0, round(request.speed_rpm * 8.0) / 8.0))
         key = (ENGINE_REQUEST_MESSAGE, int(request.mode), speed, self._engine_counter)
         can_id = self.engine_command_id
-        data = self._command_cache.get(key)
-        if data is not None:  # as in _encode_command
-            self.counters.frames_out += 1
-        else:
+        data = self._cached_frame(key)
+        if data is None:
             values = {
                 "EngOverrideCtrlMode": int(request.mode),
                 "EngRqedSpeedCtrlConditions": 0,  # transient optimized, driveline disengaged
@@ -788,20 +784,25 @@ class Pipeline:
         self._engine_counter = (self._engine_counter + 1) % e2e.J1939_71_COUNTER_MODULO
         return can_id, data
 
+    def _cached_frame(self, key: tuple[Any, ...]) -> bytes | None:
+        """The frame encoded before for `key` (counted as sent), or None: then _encode_frame."""
+        data = self._command_cache.get(key)
+        if data is not None:
+            self.counters.frames_out += 1
+        return data
+
     def _encode_frame(
         self, name: str, can_id: int, key: tuple[Any, ...], values: dict[str, float], counter: int
     ) -> bytes | None:
-        """The one encoder of everything the gateway sends: cached frames, then the codec."""
-        data = self._command_cache.get(key)
-        if data is None:
-            try:
-                data = self.fast.encode(name, values, counter, can_id)
-            except (ValueError, KeyError) as exc:
-                self.events.append(Event(self._now, "encode_error", {"error": str(exc)}))
-                return None
-            if len(self._command_cache) >= 8192:
-                self._command_cache.clear()
-            self._command_cache[key] = data
+        """The one encoder of everything the gateway sends, for a frame not cached yet."""
+        try:
+            data = self.fast.encode(name, values, counter, can_id)
+        except (ValueError, KeyError) as exc:
+            self.events.append(Event(self._now, "encode_error", {"error": str(exc)}))
+            return None
+        if len(self._command_cache) >= 8192:
+            self._command_cache.clear()
+        self._command_cache[key] = data
         self.counters.frames_out += 1
         return data
 
