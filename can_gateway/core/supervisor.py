@@ -513,7 +513,7 @@ class PhaseSupervisor:
         """What a sample is on arrival: its model output checked (once), its fault (bad time,
         invalid inputs, unusable model output) and its evidence; the mode-dependent part
         waits for its decision."""
-        probs, _ = self._check_probabilities(probabilities)
+        probs = self._check_probabilities(probabilities)
         fault: FaultCode | None = None
         last = self._last_arrival_t
         if not _finite(t) or (last is not None and t < last):
@@ -729,32 +729,32 @@ class PhaseSupervisor:
         # Confident in a phase the grammar does not allow yet: take the allowed way there.
         return Event.DETOUR if top_belief >= cfg.min_confidence else Event.UNSURE
 
-    def _check_probabilities(self, probabilities: object) -> tuple[list[float] | None, bool]:
-        """(the three probabilities as Python floats or None, whether the output is usable)."""
+    def _check_probabilities(self, probabilities: object) -> list[float] | None:
+        """The three probabilities as Python floats, or None when missing or unusable."""
         if probabilities is None:
-            return None, False
+            return None
         if type(probabilities) is list and len(probabilities) == len(KNOWN_PHASES):
             values = probabilities  # the pipeline's rows (ndarray.tolist() once per batch)
             if not (
                 type(values[0]) is float and type(values[1]) is float and type(values[2]) is float
             ):
-                return None, False
+                return None
         else:
             try:
                 probs = np.asarray(probabilities, dtype=np.float64).reshape(-1)
             except (TypeError, ValueError):
-                return None, False
+                return None
             if probs.shape != (len(KNOWN_PHASES),):
-                return None, False
+                return None
             # Three Python floats: far cheaper to check than numpy reductions, once per sample.
             values = probs.tolist()
         tol = self.config.probability_sum_tolerance
         for v in values:
             if not (math.isfinite(v) and -tol <= v <= 1.0 + tol):
-                return None, False
+                return None
         if abs(values[0] + values[1] + values[2] - 1.0) > tol:
-            return None, False
-        return values, True
+            return None
+        return values
 
     def _fault_of(
         self,
