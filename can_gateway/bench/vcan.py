@@ -95,6 +95,40 @@ def plan(
     command_id = codec.frame_id(COMMAND_MESSAGE)
     python = sys.executable
     venv_bin = str(Path(python).parent)
+    gateway = {
+        "command": [
+            os.path.join(venv_bin, "can-gateway"),
+            "run",
+            "--interface",
+            "socketcan",
+            "--channel",
+            channel,
+            "--model",
+            str(model),
+            "--config",
+            str(settings),
+        ],
+        "ready": "gateway ready",
+    }
+    pipelines: dict[str, Any] = {
+        "gateway": gateway,
+        "naive": {
+            "command": [
+                python,
+                "-m",
+                "can_gateway.bench.naive",
+                "--interface",
+                "socketcan",
+                "--channel",
+                channel,
+                "--model",
+                str(model),
+            ],
+            "ready": "naive ready",
+        },
+    }
+    if native is not None:  # the same command, importing the compiled copy first
+        pipelines["gateway_native"] = {**gateway, "env": {"PYTHONPATH": str(native.resolve())}}
     spec = {
         "channel": channel,
         "machine_log": str(machine_log),
@@ -107,46 +141,8 @@ def plan(
         "py_spy": str(Path(python).with_name("py-spy")),
         "warmup_s": warmup_s,
         "duration_s": duration_s,
-        "pipelines": {
-            "gateway": {
-                "command": [
-                    os.path.join(venv_bin, "can-gateway"),
-                    "run",
-                    "--interface",
-                    "socketcan",
-                    "--channel",
-                    channel,
-                    "--model",
-                    str(model),
-                    "--config",
-                    str(settings),
-                ],
-                "ready": "gateway ready",
-            },
-            "naive": {
-                "command": [
-                    python,
-                    "-m",
-                    "can_gateway.bench.naive",
-                    "--interface",
-                    "socketcan",
-                    "--channel",
-                    channel,
-                    "--model",
-                    str(model),
-                ],
-                "ready": "naive ready",
-            },
-        },
+        "pipelines": pipelines,
     }
-    if native is not None:
-        pipelines: dict[str, Any] = spec["pipelines"]  # type: ignore[assignment]
-        gateway = pipelines["gateway"]
-        pipelines["gateway_native"] = {
-            "command": gateway["command"],
-            "ready": gateway["ready"],
-            "env": {"PYTHONPATH": str(native.resolve())},
-        }
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "plan.json").write_text(json.dumps(spec, indent=1))
     return spec
