@@ -69,10 +69,9 @@ NATIVE_CHILD = """
 import sys
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
+import can_gateway
 from can_gateway.bench.replay import replay_once
-assert replay_once.__module__ == "can_gateway.bench.replay"
-import can_gateway.pipeline
-assert can_gateway.pipeline.__file__.endswith(".so"), can_gateway.pipeline.__file__
+assert can_gateway.build_kind() == "native", can_gateway.__file__
 wall, decisions = replay_once(Path(sys.argv[2]), sys.argv[3] or None, "batch")
 print(wall, decisions)
 """
