@@ -10,8 +10,9 @@
 # Usage: [PYTHON=/usr/bin/python3] deploy/install.sh [--metrics] [--native] [--no-venv] [--no-start] [--destdir DIR] [SOURCE]
 #   SOURCE     checkout or wheel to install (default: this checkout)
 #   --metrics  also install the metrics extra and the metrics drop-in
-#   --native   compile the per-tick modules with mypyc (same answers, about half the
-#              CPU per tick; needs gcc and python3-dev, some 3 min; SOURCE a checkout)
+#   --native   compile the per-tick modules with mypyc (same answers, replay up to 2x as
+#              fast, live some 10 % less CPU; needs gcc and python3-dev, some 3 min;
+#              SOURCE a checkout)
 #   --no-venv  only the system files (the venv is already there, or built elsewhere)
 #   --no-start install the files, do not enable or start anything
 #   --destdir  stage everything under DIR (packaging, tests); implies --no-start
@@ -33,7 +34,7 @@ while [ $# -gt 0 ]; do
         --no-venv) VENV=0; shift ;;
         --no-start) START=0; shift ;;
         --destdir) DESTDIR=${2:?--destdir needs a directory}; START=0; shift 2 ;;
-        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
         -*) echo "install.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
         *) SOURCE=$1; shift ;;
     esac
