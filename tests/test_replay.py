@@ -202,7 +202,9 @@ def test_overlapped_replay_gives_the_same_decisions_and_restores_the_gil_switch_
 
 
 @pytest.mark.parametrize("engine", ["batch", "stream"])
-def test_unpaced_replay_pauses_the_cyclic_gc_and_switches_it_back_on(bus_log, model_path, engine):
+def test_unpaced_replay_pauses_the_cyclic_gc_and_switches_it_back_on(
+    bus_log, model_path, engine, monkeypatch
+):
     """Speed only: the collector is off while a log replays unpaced, on again afterwards
     (also after an error), and the decisions are those of a replay with it on."""
     import gc
@@ -212,28 +214,25 @@ def test_unpaced_replay_pauses_the_cyclic_gc_and_switches_it_back_on(bus_log, mo
 
     path, _, _ = bus_log
     assert gc.isenabled()
+    real = cyclic_gc_paused
     runs: dict[bool, list[dict]] = {}
-    states: list[bool] = []
     for paused in (True, False):
         out: list[dict] = []
+        states: list[bool] = []
 
-        def on_decision(d: dict, out: list[dict] = out) -> None:
+        def on_decision(d: dict, out: list[dict] = out, states: list[bool] = states) -> None:
             states.append(gc.isenabled())
             out.append(d)
 
         pipeline = pipeline_for(Settings(), model_path, engine)
-        if paused:
-            replay_log(pipeline, path, on_decision=on_decision)
-            assert not any(states) and len(out) > 1000  # off throughout
-        else:  # the reference: the same replay with the collector on
+        if not paused:  # the reference: the same replay with the collector on
             import can_gateway.replay as replay_module
 
-            real = replay_module.cyclic_gc_paused
-            replay_module.cyclic_gc_paused = lambda paused=True, real=real: real(False)  # type: ignore[assignment]
-            try:
-                replay_log(pipeline, path, on_decision=on_decision)
-            finally:
-                replay_module.cyclic_gc_paused = real
+            monkeypatch.setattr(replay_module, "cyclic_gc_paused", lambda paused=True: real(False))
+        replay_log(pipeline, path, on_decision=on_decision)
+        assert len(out) > 1000
+        # off throughout the replay; on throughout the reference
+        assert not any(states) if paused else all(states)
         runs[paused] = out
         assert gc.isenabled()
     assert runs[True] == runs[False]
