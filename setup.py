@@ -1,7 +1,7 @@
 """Build hook: with CAN_GATEWAY_NATIVE=1 the per-tick modules are compiled with mypyc.
 
 The compiled modules are the same source, so live, replay and the tests' answers do
-not change (tests/test_native.py holds the two byte for byte); replay runs up to 1.8x
+not change (tests/test_native.py holds the two byte for byte); replay runs up to 2x
 as fast (docs/performance.md). Plain `pip install .` (and every editable install)
 stays pure Python. To build:
 
@@ -21,7 +21,8 @@ import os
 from setuptools import setup
 
 # The modules every 50 Hz tick runs through (frames, monitor, features, guard,
-# supervisor, strategy, shaft account, encoding); tools/native_build.py uses this list.
+# supervisor, strategy, shaft account, encoding) and replay's loop around them;
+# tools/native_build.py uses this list.
 NATIVE_MODULES = [
     "can_gateway/adapters/fast_codec.py",
     "can_gateway/core/e2e.py",
@@ -45,8 +46,8 @@ def _ext_modules() -> list:
         from mypyc.build import mypycify
     except ImportError:
         raise SystemExit(
-            "CAN_GATEWAY_NATIVE=1 needs mypyc: pip install mypy, then pip install"
-            " --no-build-isolation ."
+            "CAN_GATEWAY_NATIVE=1 needs mypyc: pip install mypy, then CAN_GATEWAY_NATIVE=1"
+            " pip install --no-build-isolation --no-deps --force-reinstall ."
         ) from None
     return mypycify(NATIVE_MODULES, opt_level="3")
 
