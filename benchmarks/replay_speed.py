@@ -21,6 +21,11 @@ of `--runs`:
   once, some 2.5 min), each run in a child process that imports the copy
   (`--native off` leaves them out);
 
+then the floors no engine can go below on this log in this run (each part alone:
+reading and decoding the log as arrays, the model over every sample, formatting and
+writing the decisions), with the ceiling they set on each target and what is left per
+sample for everything else (features, guard, supervisor, strategy, encoding);
+
 then checks that the batch and the stream engine write byte-identical
 decisions and tx logs for this log, and with `--memory-hours H` replays an
 H-hour log (cached too) with the batch engine in a child process and prints
@@ -109,6 +114,104 @@ def native_copy(option: str) -> Path | None:
         return None
 
 
+def floors(
+    log: Path, model: str | None, stream_model: Path | None, samples: int
+) -> dict[str, float]:
+    """Seconds of each part that every replay of `log` must pay, each timed alone.
+
+    read: the candump reader and the array decoder (engine/candump.py, engine/decode.py);
+    windowed / stream: the model over `samples` samples in the engine's batches of
+    BATCH_WINDOWS (one window a sample; the stream's state carried), on inputs of the
+    right shape (an LSTM's cost does not depend on the values); write: `samples`
+    decision lines formatted and written to /dev/null.
+    """
+    import numpy as np
+
+    from can_gateway.config import Settings
+    from can_gateway.engine.batch import BATCH_WINDOWS, message_decoders
+    from can_gateway.engine.candump import read_candump_arrays
+    from can_gateway.engine.decode import decode_candidates
+    from can_gateway.replay import decision_line, pipeline_for
+
+    out: dict[str, float] = {}
+    pipeline = pipeline_for(Settings(), model, "batch")
+    decoders = message_decoders(pipeline)
+    sources = frozenset(pipeline.config.bus.source_addresses)
+    start = time.perf_counter()
+    number = 0
+    for arrays in read_candump_arrays(log):
+        decode_candidates(arrays, decoders, sources, number)
+        number += len(arrays)
+    out["read"] = time.perf_counter() - start
+
+    rng = np.random.default_rng(0)
+    windows = rng.standard_normal(pipeline._windows.shape).astype(np.float32)
+    start = time.perf_counter()
+    for a in range(0, samples, BATCH_WINDOWS):
+        pipeline.scorer.predict(windows[: min(BATCH_WINDOWS, samples - a)])
+    out["windowed"] = time.perf_counter() - start
+
+    if stream_model is not None:
+        scorer = pipeline_for(Settings(), str(stream_model), "batch").stream_scorer
+        x = rng.standard_normal((BATCH_WINDOWS, windows.shape[2])).astype(np.float32)
+        state = None
+        start = time.perf_counter()
+        for a in range(0, samples, BATCH_WINDOWS):
+            _, state = scorer.sequence(x[: min(BATCH_WINDOWS, samples - a)], state)
+        out["stream"] = time.perf_counter() - start
+
+    decision = {
+        "t": 1765000000.123456,
+        "phase": "loading",
+        "raw_phase": "loading",
+        "confidence": 0.98765,
+        "regen": True,
+        "fault": None,
+        "recovered_kj": 123.456,
+    }
+    start = time.perf_counter()
+    with open(os.devnull, "w") as sink:
+        write = sink.write
+        for _ in range(samples):
+            write(decision_line(decision))
+    out["write"] = time.perf_counter() - start
+    return out
+
+
+def print_floors(
+    parts: dict[str, float], naive: float, today: float, samples: int, measured: dict[str, float]
+) -> None:
+    """The floors, the ceiling each sets on its target, and the per-sample budget left."""
+    print("\nfloors (each part alone, this run):")
+    for name, label in (
+        ("read", "read + decode the log as arrays"),
+        ("windowed", "windowed model, every sample"),
+        ("stream", "crdnn_stream sequence form, every sample"),
+        ("write", "format + write the decision lines"),
+    ):
+        if name in parts:
+            print(
+                f"  {label:42} {parts[name]:6.2f} s  {parts[name] / samples * 1e6:5.2f} us/sample"
+            )
+    fixed = parts["read"] + parts["write"]
+    # The windowed model is scored in a second thread while this one works: at best the
+    # replay takes as long as the longer of the two.
+    windowed_floor = max(parts["windowed"], fixed)
+    print(
+        f"  windowed: no replay below {windowed_floor:.2f} s, so at most"
+        f" {today / windowed_floor:.2f}x today's replay (target 3x needs <= {today / 3:.2f} s)"
+    )
+    if "stream" in parts:
+        floor = fixed + parts["stream"]  # the stream's sequence call is in the replay's thread
+        budget = naive / 30 - floor
+        print(
+            f"  crdnn_stream: no replay below {floor:.2f} s, so at most {naive / floor:.1f}x naive;"
+            f" 30x ({naive / 30:.2f} s) leaves {budget / samples * 1e6:.2f} us/sample for the rest,"
+        )
+        for name, wall in measured.items():
+            print(f"    which takes {(wall - floor) / samples * 1e6:.2f} us/sample in {name}")
+
+
 def cached_log(directory: Path, hours: float, seed: int) -> tuple[Path, float]:
     """A simulated log of `hours` machine hours, written once (path, machine seconds)."""
     from can_gateway.bench.replay import simulated_log
@@ -191,10 +294,12 @@ def main() -> int:
                 )
             )
     walls: dict[str, list[float]] = {name: [] for name, _ in runs}
+    decisions_of: dict[str, int] = {}
     for r in range(args.runs):  # alternated, so load changes hit every row alike
         for name, fn in runs:
-            wall, _ = fn()
+            wall, decisions = fn()
             walls[name].append(wall)
+            decisions_of[name] = decisions
             print(f"  run {r + 1}: {name}: {wall:.2f} s", flush=True)
     med = {name: statistics.median(w) for name, w in walls.items()}
     today = med["today's replay (baseline)"]
@@ -223,6 +328,16 @@ def main() -> int:
                 else ""
             )
         )
+
+    samples = decisions_of["batch engine, windowed model"]
+    parts = floors(log, args.model, stream_model if stream_model.exists() else None, samples)
+    print_floors(
+        parts,
+        med["naive loop"],
+        today,
+        samples,
+        {name: med[name] for name in med if "crdnn_stream" in name},
+    )
 
     same = []
     for engine in ("batch", "stream"):
