@@ -1,13 +1,16 @@
 """Fleet throughput: logs per hour on a LocalCluster of 1 worker and of N workers.
 
-    .venv/bin/python benchmarks/fleet_scaling.py [--logs 8] [--minutes 60] [--workers 1,2] [--runs 1]
+    .venv/bin/python benchmarks/fleet_scaling.py [--logs 8] [--minutes 60] [--workers 1,2]
+        [--engines batch[,stream]] [--runs 1]
 
 Simulates `--logs` candump logs of `--minutes` machine time each (different
 seeds), then runs `can-gateway fleet`'s library (run_fleet + the report page)
-over them on a fresh LocalCluster per run, for each worker count, runs
-interleaved. Prints per worker count the median wall seconds (cluster start to
-report written), logs per hour and machine-hours per hour, and the throughput
-of each count as a ratio to the first (the 1-worker baseline, same run).
+over them on a fresh LocalCluster per run, for each replay engine and worker
+count, runs interleaved. Prints per engine and worker count the median wall
+seconds (cluster start to report written), logs per hour and machine-hours per
+hour, and the throughput of each as a ratio to the first (the first engine on
+the first worker count: the baseline, same run). With two engines it also
+checks that their decisions are the same.
 """
 
 from __future__ import annotations
@@ -34,8 +37,14 @@ def main() -> int:
     parser.add_argument("--workers", default="1,2", help="worker counts, comma-separated")
     parser.add_argument("--runs", type=int, default=1)
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
+    parser.add_argument(
+        "--engines",
+        default="batch",
+        help="replay engines, comma-separated (batch,stream: both, interleaved, vs the first)",
+    )
     args = parser.parse_args()
     counts = [int(n) for n in args.workers.split(",")]
+    engines = args.engines.split(",")
 
     os.environ["PYTHONPATH"] = os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]
@@ -49,7 +58,8 @@ def main() -> int:
     from can_gateway.fleet.task import make_job
 
     settings = Settings()
-    job = make_job(settings, args.model)
+    jobs = {engine: make_job(settings, args.model, engine) for engine in engines}
+    configs = [(engine, n) for engine in engines for n in counts]
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         (root / "logs").mkdir()
@@ -62,13 +72,14 @@ def main() -> int:
             f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} CPUs, "
             f"load {os.getloadavg()[0]:.1f}; {len(logs)} logs, {machine_s / 3600:.2f} h machine time"
         )
-        walls: dict[int, list[float]] = {n: [] for n in counts}
-        cpus: dict[int, list[float]] = {n: [] for n in counts}  # the tasks' CPU s per wall s
+        walls: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
+        cpus: dict[tuple[str, int], list[float]] = {c: [] for c in configs}  # task CPU s / wall s
+        decisions: dict[str, bytes] = {}
         for run in range(args.runs):
-            for n in counts:
-                out = root / f"out-{n}-{run}"
+            for engine, n in configs:
+                out = root / f"out-{engine}-{n}-{run}"
                 start = time.perf_counter()
-                result = run_fleet(logs, job, out, workers=n)
+                result = run_fleet(logs, jobs[engine], out, workers=n)
                 write_report(
                     out / "report.html",
                     result.summary,
@@ -76,28 +87,47 @@ def main() -> int:
                     result.fault_bins,
                     period_s=settings.gateway.tick_period_s,
                 )
-                walls[n].append(time.perf_counter() - start)
+                walls[engine, n].append(time.perf_counter() - start)
                 assert result.failed == 0, result.summary
-                cpus[n].append(sum(r["cpu_s"] for r in result.summary) / walls[n][-1])
+                cpus[engine, n].append(
+                    sum(r["cpu_s"] for r in result.summary) / walls[engine, n][-1]
+                )
+                decisions.setdefault(engine, _decisions(out))
                 print(
-                    f"run {run + 1}, {n} workers: {walls[n][-1]:.1f} s, "
-                    f"{cpus[n][-1]:.2f} cores busy with tasks, load {os.getloadavg()[0]:.1f}",
+                    f"run {run + 1}, {engine} engine, {n} workers: {walls[engine, n][-1]:.1f} s, "
+                    f"{cpus[engine, n][-1]:.2f} cores busy with tasks, load {os.getloadavg()[0]:.1f}",
                     flush=True,
                 )
-    base = statistics.median(walls[counts[0]])
+    base = statistics.median(walls[configs[0]])
     print()
     print(
-        f"{'workers':>8} {'wall s':>8} {'logs/h':>8} {'machine-h/h':>12} "
-        f"{'vs ' + str(counts[0]):>8} {'cores busy':>11}"
+        f"{'engine':>7} {'workers':>8} {'wall s':>8} {'logs/h':>8} {'machine-h/h':>12} "
+        f"{'vs first':>9} {'cores busy':>11}"
     )
-    for n in counts:
-        wall = statistics.median(walls[n])
+    for engine, n in configs:
+        wall = statistics.median(walls[engine, n])
         print(
-            f"{n:8d} {wall:8.1f} {len(logs) * 3600 / wall:8.1f} {machine_s / wall:12.1f} "
-            f"{base / wall:7.2f}x {statistics.median(cpus[n]):11.2f}"
+            f"{engine:>7} {n:8d} {wall:8.1f} {len(logs) * 3600 / wall:8.1f} {machine_s / wall:12.1f} "
+            f"{base / wall:8.2f}x {statistics.median(cpus[engine, n]):11.2f}"
         )
+    if len(decisions) > 1:
+        same = len(set(decisions.values())) == 1
+        print(f"decisions the same with every engine: {'yes' if same else 'NO'}")
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
     return 0
+
+
+def _decisions(out: Path) -> bytes:
+    """A digest of a fleet run's decision files (path and every column), in path order."""
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    digest = hashlib.sha256()
+    for f in sorted((out / "decisions").rglob("*.parquet")):
+        digest.update(f.relative_to(out).as_posix().encode())
+        digest.update(repr(pq.read_table(f).to_pydict()).encode())
+    return digest.digest()
 
 
 if __name__ == "__main__":

@@ -240,19 +240,37 @@ def replay_log(
                 batch=1 if realtime else REPLAY_BATCH,
                 overlap=overlap and not realtime,
             )
-    from can_gateway.engine.batch import replay_arrays
     from can_gateway.engine.candump import read_candump_arrays
+
+    return replay_chunks(
+        pipeline,
+        read_candump_arrays(path, progress=progress, notes=notes),
+        on_decision=on_decision,
+        on_command=on_command,
+        overlap=overlap,
+    )
+
+
+def replay_chunks(
+    pipeline: Any,
+    chunks: Iterable[Any],
+    *,
+    on_decision: Callable[[dict[str, Any]], None] | None = None,
+    on_command: Callable[[float, int, bytes], None] | None = None,
+    overlap: bool = True,
+) -> ReplayStats:
+    """The batch engine over a log already read as `FrameArrays` chunks (engine/candump.py),
+    unpaced, the cyclic GC paused; `pipeline` from `pipeline_for(..., "batch")`.
+
+    For a caller that looks at the chunks on their way (the fleet counts source addresses).
+    """
+    from can_gateway.engine.batch import replay_arrays
 
     stats = ReplayStats()
     wall0 = time.monotonic()
     emit = _Results(pipeline, stats, on_decision, on_command)
     with cyclic_gc_paused():
-        stats.first_t, stats.last_t = replay_arrays(
-            pipeline,
-            read_candump_arrays(path, progress=progress, notes=notes),
-            emit,
-            overlap=overlap,
-        )
+        stats.first_t, stats.last_t = replay_arrays(pipeline, chunks, emit, overlap=overlap)
     stats.wall_s = time.monotonic() - wall0
     stats.events = pipeline.drain_events()
     return stats

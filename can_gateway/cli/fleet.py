@@ -37,6 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="worker processes of the LocalCluster (default: one per core)",
     )
     parser.add_argument("--model", help="ONNX model (its .onnx.json beside it); default: shipped")
+    parser.add_argument(
+        "--engine",
+        choices=("batch", "stream"),  # replay.ENGINES, without importing the library here
+        default="batch",
+        help="as `replay --engine`: batch reads plain candump logs as arrays (fastest); stream"
+        " is the per-tick code live runs, and reads compressed logs either way (same decisions)",
+    )
     parser.add_argument("--config", type=Path, help="settings TOML (same file as `run`)")
     parser.add_argument(
         "--labels-dir",
@@ -69,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = load_settings(args.config)
         logs = log_inputs(args.logs, args.machine_from, args.labels_dir)
-        job = make_job(settings, args.model)
+        job = make_job(settings, args.model, args.engine)
     except (ConfigError, InputError, ModelError) as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:

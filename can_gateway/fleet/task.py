@@ -2,8 +2,8 @@
 
 What belongs here: the job every task shares (settings, model and DBC files as
 bytes, sent to each worker once), their materialisation on the worker, and
-`analyse_log`: one library replay of one log (`_replay`, the only line that
-names the engine), the summary row (counters of the pipeline, cycles and
+`analyse_log`: one library replay of one log (`_replay`: the job's engine, the
+batch engine by default, as `can-gateway replay` chooses it), the summary row (counters of the pipeline, cycles and
 energy of its RegenAccount, accuracy via can_gateway.evaluation when a labels
 file was found), and the decisions as an Arrow table. A log that cannot be
 read comes back as a row whose `status` says why; nothing here raises for a
@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     import pyarrow as pa
 
     from can_gateway.adapters.logfile import Frame
+    from can_gateway.engine.candump import FrameArrays
     from can_gateway.pipeline import Pipeline
     from can_gateway.replay import ReplayStats
 
@@ -51,6 +52,7 @@ class FleetJob:
     model_onnx: bytes
     model_sidecar: bytes
     dbc: bytes
+    engine: str = "batch"  # replay.ENGINES; the decisions are the same with either
 
     @property
     def key(self) -> str:
@@ -58,10 +60,14 @@ class FleetJob:
         return digest.hexdigest()[:16]
 
 
-def make_job(settings: Settings, model: str | Path | None) -> FleetJob:
+def make_job(settings: Settings, model: str | Path | None, engine: str = "batch") -> FleetJob:
     """Read the model, its sidecar and the DBC on the client (OSError, ModelError)."""
     from can_gateway.model import load_model_bundle, sidecar_path_for
     from can_gateway.paths import default_dbc, default_model
+    from can_gateway.replay import ENGINES
+
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
 
     bundle = load_model_bundle(
         model if model is not None else settings.model.path or default_model()
@@ -73,6 +79,7 @@ def make_job(settings: Settings, model: str | Path | None) -> FleetJob:
         model_onnx=bundle.onnx_path.read_bytes(),
         model_sidecar=sidecar_path_for(bundle.onnx_path).read_bytes(),
         dbc=Path(dbc).read_bytes(),
+        engine=engine,
     )
 
 
@@ -94,14 +101,42 @@ def _materialise(job: FleetJob) -> tuple[Settings, Path]:
     return job.settings.model_copy(update={"gateway": gateway}), folder / job.model_name
 
 
-def _replay(pipeline: Pipeline, frames: Iterable[Frame], collect: DecisionColumns) -> ReplayStats:
-    """The replay of one log: what `can-gateway replay` runs (the engine's one line), without
-    its scoring thread: a Dask worker has one thread for one core, and a replay that scored in a
-    second thread kept 1.46 cores busy, so that 2 workers on 2 cores gained only 1.28x
-    (benchmarks/fleet_scaling.py, 2026-12-18). The decisions are the same either way."""
-    from can_gateway.replay import REPLAY_BATCH, replay_frames
+def _replay(
+    pipeline: Pipeline,
+    path: Path,
+    collect: DecisionColumns,
+    notes: list[str],
+    addresses: _AddressCounter | None,
+) -> ReplayStats:
+    """The replay of one log, as `can-gateway replay` runs it (`replay.replay_log`: the batch
+    engine for a plain candump log with a batch pipeline, the stream engine otherwise), with
+    the source addresses counted on the way and without its scoring thread: a Dask worker has
+    one thread for one core, and a replay that scored in a second thread kept 1.46 cores busy,
+    so that 2 workers on 2 cores gained only 1.28x (benchmarks/fleet_scaling.py, 2026-12-18).
+    The decisions are the same either way."""
+    from can_gateway.adapters.logfile import read_frames
+    from can_gateway.replay import (
+        REPLAY_BATCH,
+        cyclic_gc_paused,
+        replay_chunks,
+        replay_frames,
+        uses_batch_engine,
+    )
 
-    return replay_frames(pipeline, frames, on_decision=collect, batch=REPLAY_BATCH, overlap=False)
+    if uses_batch_engine(pipeline, path):
+        from can_gateway.engine.candump import read_candump_arrays
+
+        chunks: Iterable[FrameArrays] = read_candump_arrays(path, notes=notes)
+        if addresses is not None:
+            chunks = addresses.watch_arrays(chunks)
+        return replay_chunks(pipeline, chunks, on_decision=collect, overlap=False)
+    frames: Iterable[Frame] = read_frames(path, notes=notes)
+    if addresses is not None:
+        frames = addresses.watch(frames)
+    with cyclic_gc_paused():
+        return replay_frames(
+            pipeline, frames, on_decision=collect, batch=REPLAY_BATCH, overlap=False
+        )
 
 
 @dataclass
@@ -195,6 +230,15 @@ class _AddressCounter:
                 counts[frame[1] & 0xFF] += 1
             yield frame
 
+    def watch_arrays(self, chunks: Iterable[FrameArrays]) -> Iterator[FrameArrays]:
+        """The same count over the batch engine's chunks, one array operation a chunk."""
+        counts = self.counts
+        for arrays in chunks:
+            mask = arrays.is_extended & ~arrays.is_error
+            found, n = np.unique(arrays.can_id[mask] & 0xFF, return_counts=True)
+            counts.update(dict(zip(found.tolist(), n.tolist(), strict=True)))
+            yield arrays
+
     def machine(self, own_address: int) -> str:
         """`sa-03-21`: the addresses that sent at least MACHINE_ADDRESS_MIN_SHARE of frames."""
         counts = {a: n for a, n in self.counts.items() if a != own_address}
@@ -209,23 +253,21 @@ def analyse_log(log: LogInput, job: FleetJob) -> LogOutcome:
     """Replay one log and summarise it; a bad log is a row with its reason, never a raise."""
     import time
 
-    from can_gateway.adapters.logfile import LogFormatError, read_frames
-    from can_gateway.runtime import StartupError, build_pipeline
+    from can_gateway.adapters.logfile import LogFormatError
+    from can_gateway.replay import pipeline_for
+    from can_gateway.runtime import StartupError
 
     wall0, cpu0 = time.monotonic(), time.process_time()
     try:
         settings, model_path = _materialise(job)
-        pipeline = build_pipeline(settings, model_path)
+        pipeline = pipeline_for(settings, model_path, job.engine)
     except (StartupError, OSError) as exc:
         return LogOutcome(failed_row(log, f"model: {exc}"))
     notes: list[str] = []
     collect = DecisionColumns()
     addresses = _AddressCounter() if log.machine is None else None
     try:
-        frames: Iterable[Frame] = read_frames(log.path, notes=notes)
-        if addresses is not None:
-            frames = addresses.watch(frames)
-        stats = _replay(pipeline, frames, collect)
+        stats = _replay(pipeline, Path(log.path), collect, notes, addresses)
     except LogFormatError as exc:
         return LogOutcome(failed_row(log, str(exc)))
     except OSError as exc:
