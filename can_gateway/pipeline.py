@@ -50,6 +50,7 @@ from can_gateway.config import Settings
 from can_gateway.core import e2e
 from can_gateway.core.energy import RegenAccount, ShaftParams
 from can_gateway.core.features import FeatureSpec, StreamingFeatures, WindowFeatures
+from can_gateway.core.monitor import InputMonitor
 from can_gateway.core.signals import (
     COMMAND_MESSAGE,
     ENGINE_REQUEST_MESSAGE,
@@ -60,6 +61,7 @@ from can_gateway.core.signals import (
     Phase,
 )
 from can_gateway.core.strategy import OVERRIDE_OFF, EngineRequest, EngineSpeedRequest
+from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
 
 GATEWAY_NODE = "Gateway"
 # DBC FaultCode values (dbc/wheel_loader.dbc, GW_PhaseCommand.FaultCode).
@@ -159,7 +161,7 @@ def error_frame_kind(can_id: int, data: bytes | bytearray) -> str:
 
 
 # --------------------------------------------------------------------------- parts
-def _make_monitor(settings: Settings, codec: Any = None) -> Any:
+def _make_monitor(settings: Settings, codec: Any = None) -> InputMonitor:
     """The safety engineer's E2E / timeout / plausibility monitor, from the gateway settings."""
     from can_gateway.core import monitor
 
@@ -273,17 +275,15 @@ class Pipeline:
         *,
         spec: FeatureSpec,
         stream_scorer: StreamScorer | None = None,
-        supervisor: Any | None = None,
-        strategy: Any | None = None,
-        monitor: Any | None = None,
+        supervisor: PhaseSupervisor | None = None,
+        strategy: Any | None = None,  # duck-typed: the fault tests put an eager one in
+        monitor: InputMonitor | None = None,
         perf_counter: Callable[[], float] | None = None,
         on_inference: Callable[[float], None] | None = None,
         on_sample: Callable[[float, list[float] | None], None] | None = None,
         ood_guard: InputGuard | None = None,
         max_batch: int = 256,
     ) -> None:
-        from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
-
         if tuple(spec.signals) != INPUT_SIGNALS:
             raise ValueError(
                 f"model inputs {list(spec.signals)} differ from the DBC mapping {list(INPUT_SIGNALS)}"
@@ -312,11 +312,14 @@ class Pipeline:
         self.spec = spec
         self.period = config.gateway.tick_period_s
         self.features: WindowFeatures = StreamingFeatures(spec)
-        self.supervisor = (
+        # Concrete types, not Any, so mypy checks every call on them (compiled: no faster, measured).
+        self.supervisor: PhaseSupervisor = (
             supervisor if supervisor is not None else PhaseSupervisor(SupervisorConfig())
         )
         self.strategy = strategy if strategy is not None else _make_strategy(config)
-        self.monitor = monitor if monitor is not None else _make_monitor(config, codec)
+        self.monitor: InputMonitor = (
+            monitor if monitor is not None else _make_monitor(config, codec)
+        )
         # Estimated energy recovered per Y cycle, sent as RecoveredEnergyCycle.
         shaft = _shaft_params(config)
         self.regen_account = RegenAccount(shaft=shaft)
