@@ -33,6 +33,7 @@ for _i, _c in enumerate(b"0123456789abcdef"):
     _HEX[_c] = _i
 for _i, _c in enumerate(b"ABCDEF"):
     _HEX[_c] = 10 + _i
+_POW10 = np.array([float(10**k) for k in range(17)])  # exact doubles
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,60 +89,100 @@ def _from_frames(frames: list[Frame]) -> FrameArrays:
 
 
 def _parse_chunk(chunk: bytes) -> FrameArrays | None:
-    """The array parser; None when the chunk has anything it does not take whole."""
-    lines = chunk.count(b"\n") + (0 if chunk.endswith(b"\n") else 1)
-    fields = chunk.split()
-    if not fields or len(fields) != 3 * lines:
-        return None  # blank lines, comments, extra fields: the line reader decides
-    table = np.array(fields, dtype=bytes).reshape(-1, 3)
-    stamps = np.ascontiguousarray(table[:, 0])
-    width = stamps.dtype.itemsize
-    sm = stamps.view(np.uint8).reshape(-1, width)
-    lengths = np.count_nonzero(sm, axis=1)
-    rows = np.arange(len(sm))
-    if not (np.all(sm[:, 0] == ord("(")) and np.all(sm[rows, lengths - 1] == ord(")"))):
+    """The array parser; None when the chunk has anything it does not take whole.
+
+    It works on the chunk's bytes where they lie: the positions of the newlines,
+    spaces and '#' give every field's bounds, so no Python object is made per line.
+    It takes only lines of exactly `(stamp) iface id#data` (one space each, hex id of
+    1-8 digits, 0-8 data bytes, a newline at the end); anything else is the line reader's.
+    """
+    buf = np.frombuffer(chunk, dtype=np.uint8)
+    newlines = np.flatnonzero(buf == 10)
+    n = len(newlines)
+    if not n or newlines[-1] != len(buf) - 1:
+        return None  # a cut last line: the line reader says so
+    starts = np.empty(n, dtype=np.int64)
+    starts[0] = 0
+    starts[1:] = newlines[:-1] + 1
+    spaces = np.flatnonzero(buf == 32)
+    hashes = np.flatnonzero(buf == 35)
+    if len(spaces) != 2 * n or len(hashes) != n:
+        return None  # blank lines, comments, extra fields or blanks, CAN FD '##'
+    s1, s2 = spaces[0::2], spaces[1::2]
+    # positions are sorted: each line holds its own two spaces and '#' in this order
+    if not np.all((starts + 2 < s1) & (s1 + 1 < s2) & (s2 + 1 < hashes) & (hashes < newlines)):
         return None
-    inner = sm[:, 1:].copy()
-    inner[rows, lengths - 2] = 0
-    try:
-        t = inner.view(f"S{width - 1}").ravel().astype(np.float64)
-    except ValueError:
+    if not (np.all(buf[starts] == ord("(")) and np.all(buf[s1 - 1] == ord(")"))):
         return None
-    frames = np.ascontiguousarray(table[:, 2])
-    fw = frames.dtype.itemsize
-    fm = frames.view(np.uint8).reshape(-1, fw)
-    flen = np.count_nonzero(fm, axis=1)
-    is_hash = fm == ord("#")
-    if not np.all(is_hash.sum(axis=1) == 1):
-        return None  # no '#', or CAN FD '##'
-    h = np.argmax(is_hash, axis=1)
-    nd = flen - h - 1  # hex digits of payload
-    if np.any((h < 1) | (h > 8) | (nd % 2 != 0) | (nd > 16)):
+    id_len = hashes - s2 - 1
+    digits = newlines - hashes - 1  # hex digits of payload
+    if np.any((id_len > 8) | (digits % 2 != 0) | (digits > 16)):
         return None  # odd payload, FD length, remote 'R' (odd), bad id
-    nib = _HEX[fm]
-    cols = np.arange(fw)
-    id_part = cols[None, :] < h[:, None]
-    data_part = (cols[None, :] > h[:, None]) & (cols[None, :] < flen[:, None])
-    if np.any((nib == 255) & (id_part | data_part)):
+    nib = _HEX[buf]
+    # every id and data character must be a hex digit: count the others in each stretch
+    bad = np.zeros(len(buf) + 1, dtype=np.int32)
+    np.cumsum(nib == 255, out=bad[1:])  # bad[i]: non-hex characters before position i
+    if np.any(bad[hashes] != bad[s2 + 1]) or np.any(bad[newlines] != bad[hashes + 1]):
         return None
-    exps = np.where(id_part, h[:, None] - 1 - cols[None, :], 0)
-    raw_id = np.sum(np.where(id_part, nib.astype(np.int64) << (4 * exps), 0), axis=1)
-    dlc = nd // 2
-    data = np.zeros((len(fm), 8), dtype=np.uint8)
-    padded = np.concatenate([nib, np.zeros((len(fm), 17), dtype=np.uint8)], axis=1)
+    t = _stamps(buf, starts + 1, s1 - 1)
+    if t is None:
+        return None
+    raw_id = np.zeros(n, dtype=np.int64)
+    for k in range(8):  # the k-th hex digit from the right of the id
+        digit = nib[np.maximum(hashes - 1 - k, 0)].astype(np.int64)
+        raw_id |= np.where(k < id_len, digit << (4 * k), 0)
+    dlc = digits // 2
+    data = np.zeros((n, 8), dtype=np.uint8)
+    last = len(buf) - 1
     for b in range(8):
-        hi = padded[rows, h + 1 + 2 * b]
-        lo = padded[rows, h + 2 + 2 * b]
+        hi = nib[np.minimum(hashes + 1 + 2 * b, last)]
+        lo = nib[np.minimum(hashes + 2 + 2 * b, last)]
         data[:, b] = np.where(b < dlc, (hi << 4) | lo, 0)
     return FrameArrays(
         t,
         raw_id & CAN_EFF_MASK,
         data,
         dlc,
-        h > 3,
-        np.zeros(len(fm), dtype=bool),
+        id_len > 3,
+        np.zeros(n, dtype=bool),
         (raw_id & CAN_ERR_FLAG) != 0,
     )
+
+
+def _stamps(
+    buf: npt.NDArray[np.uint8], first: npt.NDArray[np.int64], end: npt.NDArray[np.int64]
+) -> npt.NDArray[np.float64] | None:
+    """The stamps buf[first:end] of every line as float64, exactly the line reader's float().
+
+    A stamp of digits with at most one '.' is its digits as an integer N over 10**d
+    (d digits after the point): with N < 2**53 both are exact doubles, and IEEE
+    division rounds their quotient correctly, which is what float() of the text
+    gives. Any other stamp goes through numpy's parse of the text. Lines are
+    grouped by stamp length. None: not a number.
+    """
+    lengths = end - first
+    t = np.empty(len(first), dtype=np.float64)
+    for width in np.unique(lengths).tolist():
+        rows = np.flatnonzero(lengths == width)
+        text = buf[first[rows, None] + np.arange(width)]
+        is_digit = (text >= ord("0")) & (text <= ord("9"))
+        is_dot = text == ord(".")
+        dots = is_dot.sum(axis=1)
+        digits = width - dots  # at most 16: N stays far inside int64 while it is built
+        simple = np.all(is_digit | is_dot, axis=1) & (dots <= 1) & (digits >= 1) & (digits <= 16)
+        if np.all(simple):
+            whole = np.zeros(len(rows), dtype=np.int64)
+            for c in range(width):
+                whole = np.where(is_digit[:, c], whole * 10 + (text[:, c] - ord("0")), whole)
+            if np.all(whole < 2**53):
+                point = np.where(dots == 1, np.argmax(is_dot, axis=1), width - 1)
+                t[rows] = whole / _POW10[width - 1 - point]
+                continue
+        try:
+            t[rows] = np.ascontiguousarray(text).view(f"S{width}").ravel().astype(np.float64)
+        except ValueError:
+            return None
+    return t
 
 
 def read_candump_arrays(
