@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 ENGINES = ("batch", "stream")
 
@@ -168,12 +168,17 @@ def _replay(
     return stats
 
 
+def check_engine(engine: str) -> None:
+    """ValueError unless `engine` is one of ENGINES."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+
+
 def pipeline_for(settings: Any, model: str | Path | None, engine: str = "batch") -> Any:
     """The Pipeline an engine replays with (StartupError as build_pipeline raises it)."""
     from can_gateway.runtime import build_pipeline
 
-    if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+    check_engine(engine)
     if engine == "batch":
         from can_gateway.engine.batch import BATCH_WINDOWS, BatchPipeline
 
@@ -208,6 +213,15 @@ def cyclic_gc_paused(paused: bool = True) -> Iterator[None]:
         gc.enable()
 
 
+class FrameTap(Protocol):
+    """Sees a log's frames on their way into the engine and passes them on unchanged
+    (the fleet counts source addresses): frame by frame for the stream engine, a chunk
+    of arrays at a time (engine/candump.py's FrameArrays) for the batch engine."""
+
+    def frames(self, frames: Iterable[Any]) -> Iterable[Any]: ...
+    def chunks(self, chunks: Iterable[Any]) -> Iterable[Any]: ...
+
+
 def replay_log(
     pipeline: Any,
     log: str | Path,
@@ -218,59 +232,41 @@ def replay_log(
     progress: list[int] | None = None,
     overlap: bool = True,
     notes: list[str] | None = None,
+    tap: FrameTap | None = None,
 ) -> ReplayStats:
     """Replay a log file with the engine `pipeline` was built for (`pipeline_for`).
 
     A batch pipeline replays a candump log with the batch engine; paced
     (`realtime`), other formats, or a plain Pipeline: the stream engine.
     `progress[0]` counts bytes read; `notes` gets a sentence when a cut recording was read
-    up to its cut (without it, such a log is a LogFormatError).
+    up to its cut (without it, such a log is a LogFormatError); `tap` sees the frames.
     """
     from can_gateway.adapters.logfile import read_frames
 
     path = Path(log)
     if not uses_batch_engine(pipeline, path, realtime):
+        frames: Iterable[Any] = read_frames(path, progress, notes)
         with cyclic_gc_paused(not realtime):
             return replay_frames(
                 pipeline,
-                read_frames(path, progress, notes),
+                frames if tap is None else tap.frames(frames),
                 on_decision=on_decision,
                 on_command=on_command,
                 realtime=realtime,
                 batch=1 if realtime else REPLAY_BATCH,
                 overlap=overlap and not realtime,
             )
+    from can_gateway.engine.batch import replay_arrays
     from can_gateway.engine.candump import read_candump_arrays
 
-    return replay_chunks(
-        pipeline,
-        read_candump_arrays(path, progress=progress, notes=notes),
-        on_decision=on_decision,
-        on_command=on_command,
-        overlap=overlap,
-    )
-
-
-def replay_chunks(
-    pipeline: Any,
-    chunks: Iterable[Any],
-    *,
-    on_decision: Callable[[dict[str, Any]], None] | None = None,
-    on_command: Callable[[float, int, bytes], None] | None = None,
-    overlap: bool = True,
-) -> ReplayStats:
-    """The batch engine over a log already read as `FrameArrays` chunks (engine/candump.py),
-    unpaced, the cyclic GC paused; `pipeline` from `pipeline_for(..., "batch")`.
-
-    For a caller that looks at the chunks on their way (the fleet counts source addresses).
-    """
-    from can_gateway.engine.batch import replay_arrays
-
+    chunks: Iterable[Any] = read_candump_arrays(path, progress=progress, notes=notes)
     stats = ReplayStats()
     wall0 = time.monotonic()
     emit = _Results(pipeline, stats, on_decision, on_command)
     with cyclic_gc_paused():
-        stats.first_t, stats.last_t = replay_arrays(pipeline, chunks, emit, overlap=overlap)
+        stats.first_t, stats.last_t = replay_arrays(
+            pipeline, chunks if tap is None else tap.chunks(chunks), emit, overlap=overlap
+        )
     stats.wall_s = time.monotonic() - wall0
     stats.events = pipeline.drain_events()
     return stats

@@ -2,10 +2,11 @@
 
 What belongs here: the job every task shares (settings, model and DBC files as
 bytes, sent to each worker once), their materialisation on the worker, and
-`analyse_log`: one library replay of one log (`_replay`: the job's engine, the
-batch engine by default, as `can-gateway replay` chooses it), the summary row (counters of the pipeline, cycles and
-energy of its RegenAccount, accuracy via can_gateway.evaluation when a labels
-file was found), and the decisions as an Arrow table. A log that cannot be
+`analyse_log`: one library replay of one log (`_replay`: `replay.replay_log`
+with the job's engine, the batch engine by default), the summary row (counters
+of the pipeline, cycles and energy of its RegenAccount, accuracy via
+can_gateway.evaluation when a labels file was found), and the decisions as an
+Arrow table. A log that cannot be
 read comes back as a row whose `status` says why; nothing here raises for a
 bad log. No Dask import: the function is plain, Dask ships it.
 """
@@ -64,10 +65,9 @@ def make_job(settings: Settings, model: str | Path | None, engine: str = "batch"
     """Read the model, its sidecar and the DBC on the client (OSError, ModelError)."""
     from can_gateway.model import load_model_bundle, sidecar_path_for
     from can_gateway.paths import default_dbc, default_model
-    from can_gateway.replay import ENGINES
+    from can_gateway.replay import check_engine
 
-    if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+    check_engine(engine)
 
     bundle = load_model_bundle(
         model if model is not None else settings.model.path or default_model()
@@ -108,35 +108,16 @@ def _replay(
     notes: list[str],
     addresses: _AddressCounter | None,
 ) -> ReplayStats:
-    """The replay of one log, as `can-gateway replay` runs it (`replay.replay_log`: the batch
-    engine for a plain candump log with a batch pipeline, the stream engine otherwise), with
-    the source addresses counted on the way and without its scoring thread: a Dask worker has
+    """The replay of one log, as `can-gateway replay` runs it (`replay.replay_log`), with the
+    source addresses counted on the way and without its scoring thread: a Dask worker has
     one thread for one core, and a replay that scored in a second thread kept 1.46 cores busy,
     so that 2 workers on 2 cores gained only 1.28x (benchmarks/fleet_scaling.py, 2026-12-18).
     The decisions are the same either way."""
-    from can_gateway.adapters.logfile import read_frames
-    from can_gateway.replay import (
-        REPLAY_BATCH,
-        cyclic_gc_paused,
-        replay_chunks,
-        replay_frames,
-        uses_batch_engine,
+    from can_gateway.replay import replay_log
+
+    return replay_log(
+        pipeline, path, on_decision=collect, overlap=False, notes=notes, tap=addresses
     )
-
-    if uses_batch_engine(pipeline, path):
-        from can_gateway.engine.candump import read_candump_arrays
-
-        chunks: Iterable[FrameArrays] = read_candump_arrays(path, notes=notes)
-        if addresses is not None:
-            chunks = addresses.watch_arrays(chunks)
-        return replay_chunks(pipeline, chunks, on_decision=collect, overlap=False)
-    frames: Iterable[Frame] = read_frames(path, notes=notes)
-    if addresses is not None:
-        frames = addresses.watch(frames)
-    with cyclic_gc_paused():
-        return replay_frames(
-            pipeline, frames, on_decision=collect, batch=REPLAY_BATCH, overlap=False
-        )
 
 
 @dataclass
@@ -218,19 +199,20 @@ def failed_row(log: LogInput, reason: str) -> dict[str, Any]:
 
 
 class _AddressCounter:
-    """Counts the source address (low byte) of extended data frames as they pass."""
+    """Counts the source address (low byte) of extended data frames as they pass
+    (a `replay.FrameTap`)."""
 
     def __init__(self) -> None:
         self.counts: Counter[int] = Counter()
 
-    def watch(self, frames: Iterable[Frame]) -> Iterator[Frame]:
+    def frames(self, frames: Iterable[Frame]) -> Iterator[Frame]:
         counts = self.counts
         for frame in frames:
             if frame[3] and not frame[5]:  # is_extended and not is_error
                 counts[frame[1] & 0xFF] += 1
             yield frame
 
-    def watch_arrays(self, chunks: Iterable[FrameArrays]) -> Iterator[FrameArrays]:
+    def chunks(self, chunks: Iterable[FrameArrays]) -> Iterator[FrameArrays]:
         """The same count over the batch engine's chunks, one array operation a chunk."""
         counts = self.counts
         for arrays in chunks:
