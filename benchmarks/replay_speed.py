@@ -145,7 +145,8 @@ def floors(
     out["read"] = time.perf_counter() - start
 
     rng = np.random.default_rng(0)
-    windows = rng.standard_normal(pipeline._windows.shape).astype(np.float32)
+    shape = (BATCH_WINDOWS, pipeline.spec.window, len(pipeline.spec.signals))
+    windows = rng.standard_normal(shape).astype(np.float32)
     start = time.perf_counter()
     for a in range(0, samples, BATCH_WINDOWS):
         pipeline.scorer.predict(windows[: min(BATCH_WINDOWS, samples - a)])

@@ -95,16 +95,12 @@ def plan(
     command_id = codec.frame_id(COMMAND_MESSAGE)
     python = sys.executable
     venv_bin = str(Path(python).parent)
+    same_bus_and_model = ["--interface", "socketcan", "--channel", channel, "--model", str(model)]
     gateway = {
         "command": [
             os.path.join(venv_bin, "can-gateway"),
             "run",
-            "--interface",
-            "socketcan",
-            "--channel",
-            channel,
-            "--model",
-            str(model),
+            *same_bus_and_model,
             "--config",
             str(settings),
         ],
@@ -113,17 +109,7 @@ def plan(
     pipelines: dict[str, Any] = {
         "gateway": gateway,
         "naive": {
-            "command": [
-                python,
-                "-m",
-                "can_gateway.bench.naive",
-                "--interface",
-                "socketcan",
-                "--channel",
-                channel,
-                "--model",
-                str(model),
-            ],
+            "command": [python, "-m", "can_gateway.bench.naive", *same_bus_and_model],
             "ready": "naive ready",
         },
     }
