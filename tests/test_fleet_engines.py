@@ -64,7 +64,7 @@ def test_both_engines_give_the_same_row_tables_and_machine(mixed_log):
     assert {k: v for k, v in batch.row.items() if k not in TIMING} == {
         k: v for k, v in stream.row.items() if k not in TIMING
     }
-    assert "last line cut" in str(batch.row.get("warning") or batch.row.get("notes"))
+    assert "last line cut" in batch.row["warning"]
     assert batch.decisions is not None and stream.decisions is not None
     assert batch.decisions.num_rows > 1000
     assert batch.decisions.equals(stream.decisions)
