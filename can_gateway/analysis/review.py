@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from can_gateway.analysis.labels import UNLABELLED, Labels, read_labels
-from can_gateway.analysis.samples import LogSamples, read_log_samples
+from can_gateway.analysis.samples import LogSamples, read_machine_samples
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Decision
 from can_gateway.core.signals import CLASS_NAMES, INPUT_SIGNALS, INPUT_UNITS, SAMPLE_PERIOD_S
@@ -117,16 +117,9 @@ def build_review(
     cfg = settings or Settings()
     read = read_labels(labels) if labels is not None else None  # a bad file fails first, fast
     try:
-        samples = read_log_samples(path, cfg)
+        samples = read_machine_samples(path, cfg)
     except LogSamplesError as exc:
         raise ReviewError(str(exc)) from None
-    except OSError as exc:
-        raise ReviewError(f"{path}: cannot read the log: {exc.strerror or exc}") from None
-    if len(samples) == 0 or not samples.valid.any():
-        raise ReviewError(
-            f"{path}: {samples.frames} frames but no valid sample of the machine's signals "
-            "(another bus, or a DBC / signal mapping that needs --config?)"
-        )
     if read is not None:
         read.check_within(float(samples.t[0]), float(samples.t[-1]), str(path))
         read = join_touching(read)

@@ -85,6 +85,8 @@ def read_log_samples(log: str | Path, settings: Settings | None = None) -> LogSa
         stats = replay_frames(pipeline, read_frames(path))
     except LogFormatError as exc:
         raise LogSamplesError(str(exc)) from None
+    except OSError as exc:
+        raise LogSamplesError(f"{path}: cannot read the log: {exc.strerror or exc}") from None
     if stats.first_t is None:
         raise LogSamplesError(f"{path}: the log holds no frames")
     signals = np.full((len(rows), n), np.nan)
@@ -101,3 +103,15 @@ def read_log_samples(log: str | Path, settings: Settings | None = None) -> LogSa
         frames=counters.frames_in,
         rejected=dict(counters.rejected),
     )
+
+
+def read_machine_samples(log: str | Path, settings: Settings | None = None) -> LogSamples:
+    """`read_log_samples`, and LogSamplesError unless at least one sample is valid (what a
+    page or a labeller needs before it can show or label anything)."""
+    samples = read_log_samples(log, settings)
+    if len(samples) == 0 or not samples.valid.any():
+        raise LogSamplesError(
+            f"{log}: {samples.frames} frames but no valid sample of the machine's signals "
+            "(another bus, or a DBC / signal mapping that needs --config?)"
+        )
+    return samples

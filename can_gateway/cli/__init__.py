@@ -13,9 +13,13 @@ import importlib
 import importlib.util
 import sys
 from collections.abc import Sequence
-from typing import Protocol, cast
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 from can_gateway import __version__, build_kind
+
+if TYPE_CHECKING:
+    from can_gateway.config import Settings
 
 # command name -> (module, one-line help, extra that provides its optional dependencies)
 COMMANDS: dict[str, tuple[str, str, str | None]] = {
@@ -93,6 +97,24 @@ class CommandModule(Protocol):
 
 class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
+
+
+LOG_HELP = "bus log: candump -L .log or any format python-can reads"
+
+
+def add_log_argument(parser: argparse.ArgumentParser) -> None:
+    """The positional `log` every command that reads one recording takes."""
+    parser.add_argument("log", type=Path, help=LOG_HELP)
+
+
+def settings_or_error(path: Path | None, **kwargs: Any) -> Settings:
+    """`load_settings(path, **kwargs)`, a bad file as CliError (its one-line message)."""
+    from can_gateway.config import ConfigError, load_settings
+
+    try:
+        return load_settings(path, **kwargs)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
 
 
 def _top_parser() -> argparse.ArgumentParser:

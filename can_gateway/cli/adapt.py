@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     if args.epochs < 1 or args.budget_s <= 0:
         raise CliError("--epochs must be >= 1 and --budget-s > 0")
     # Imports before any work: without the train extra (torch) this fails here, in one line.
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import settings_or_error
     from can_gateway.paths import default_model
     from can_gateway.train.adapt import (
         AdaptError,
@@ -98,10 +98,7 @@ def run(args: argparse.Namespace) -> int:
         scratch_start,
     )
 
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     say = (lambda _: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     try:
         if args.scratch:

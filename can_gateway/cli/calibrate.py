@@ -33,15 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from can_gateway.analysis.calibration import CalibrationError, calibrate_log
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.model import ModelError, load_model_bundle
     from can_gateway.paths import default_model
 
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     model = args.model if args.model is not None else settings.model.path or default_model()
     try:
         bundle = load_model_bundle(model)

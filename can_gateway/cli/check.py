@@ -24,13 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import settings_or_error
 
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     findings = check_mapping(settings, args.model)
     problems = [f for f in findings if not f.ok]
     source = args.config if args.config is not None else "default layout (no --config)"

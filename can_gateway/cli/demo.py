@@ -117,8 +117,7 @@ def run(args: argparse.Namespace) -> int:
 
     import can
 
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.gateway.runtime import StartupError, build_pipeline
     from can_gateway.live.service import GatewayService
     from can_gateway.logs import configure_logging
@@ -135,11 +134,8 @@ def run(args: argparse.Namespace) -> int:
         # `run` keeps the 60 ms that a real bus needs.
         "gateway": {"input_timeout_s": DEMO_INPUT_TIMEOUT_S},
     }
-    try:
-        # Only the file: the service's CAN_GATEWAY_* environment is not the demo's.
-        settings = load_settings(args.config, environ={}, overrides=overrides)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    # Only the file: the service's CAN_GATEWAY_* environment is not the demo's.
+    settings = settings_or_error(args.config, environ={}, overrides=overrides)
     try:
         pipeline = build_pipeline(settings, args.model)
     except StartupError as exc:

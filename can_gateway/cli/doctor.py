@@ -29,17 +29,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from can_gateway.cli import CliError
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.codec.mapped import MappedCodec, MappingError, default_mapping
-    from can_gateway.config import ConfigError, load_settings
     from can_gateway.live.bus import BusConfigError, open_bus
 
     if not args.seconds > 0:
         raise CliError("--seconds must be > 0")
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     bus_settings = settings.bus.model_copy(
         update={
             k: v

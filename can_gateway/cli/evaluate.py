@@ -121,14 +121,10 @@ def run_log(args: argparse.Namespace) -> int:
     """--log LOG --labels CSV: the pipeline's decisions scored against the labels."""
     from can_gateway.analysis.evaluation import EvaluationError, replay_decisions, score
     from can_gateway.analysis.labels import LabelsError, read_labels
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.gateway.runtime import StartupError
 
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     try:
         labels = read_labels(args.labels)
     except LabelsError as exc:

@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
+from can_gateway.cli import add_log_argument
+
 if TYPE_CHECKING:
     import numpy as np
     import numpy.typing as npt
@@ -24,9 +26,7 @@ HELP = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "log", type=Path, help="bus log: candump -L .log or any format python-can reads"
-    )
+    add_log_argument(parser)
     parser.add_argument("--out", type=Path, required=True, help="labels CSV to write")
     parser.add_argument(
         "--config", type=Path, help="settings TOML (DBC, signal mapping), as for `run`"
@@ -42,26 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from can_gateway.analysis.labels import write_labels
-    from can_gateway.analysis.samples import LogSamplesError, read_log_samples
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.analysis.samples import LogSamplesError, read_machine_samples
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.core.labeller import label_samples
 
+    settings = settings_or_error(args.config)
     try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
-    try:
-        samples = read_log_samples(args.log, settings)
+        samples = read_machine_samples(args.log, settings)
     except LogSamplesError as exc:
         raise CliError(str(exc)) from None
-    except OSError as exc:
-        raise CliError(f"{args.log}: cannot read the log: {exc.strerror or exc}") from None
-    if len(samples) == 0 or not samples.valid.any():
-        raise CliError(
-            f"{args.log}: {samples.frames} frames but no valid sample of the machine's signals "
-            "(another bus, or a DBC / signal mapping that needs --config?)"
-        )
     labelled = label_samples(samples.signals, samples.valid)
     try:
         rows = write_labels(args.out, samples.t, labelled.phase, form=args.form)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from can_gateway.analysis.truth import TruthError, read_truth, score_against_truth
+from can_gateway.cli import add_log_argument
 from can_gateway.core.contracts import Decision
 from can_gateway.replay import ENGINES, READERS, ReplayStats, pipeline_for, replay_log
 
@@ -23,9 +24,7 @@ PROGRESS_MIN_BYTES = 4 << 20  # show progress only for logs of some size
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "log", type=Path, help="bus log: candump -L .log or any format python-can reads"
-    )
+    add_log_argument(parser)
     parser.add_argument(
         "--reader",
         choices=READERS,
@@ -102,14 +101,10 @@ def _progress(total: int, quiet: bool) -> tuple[list[int], Callable[[], None], C
 
 def run(args: argparse.Namespace) -> int:
     from can_gateway.adapters.logfile import CandumpWriter, LogFormatError
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.gateway.runtime import StartupError
 
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     if not args.log.is_file():
         raise CliError(f"{args.log}: no such log file")
     try:

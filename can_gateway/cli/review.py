@@ -12,6 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from can_gateway.cli import add_log_argument
+
 HELP = (
     "a self-contained HTML page to review a recording: the model's inputs on one zoomable "
     "time axis, labels and the model's phases below, disagreements; edit the labels and "
@@ -20,9 +22,7 @@ HELP = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "log", type=Path, help="bus log: candump -L .log or any format python-can reads"
-    )
+    add_log_argument(parser)
     parser.add_argument("--out", type=Path, required=True, help="HTML page to write")
     parser.add_argument(
         "--labels", type=Path, help="labels CSV to review (t,phase rows or start,end,phase)"
@@ -41,15 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from can_gateway.analysis.labels import LabelsError
     from can_gateway.analysis.review import ReviewError, build_review, write_review_page
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.core.signals import SAMPLE_PERIOD_S
     from can_gateway.gateway.runtime import StartupError
 
-    try:
-        settings = load_settings(args.config)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config)
     try:
         review = build_review(args.log, settings, labels=args.labels, model=args.model)
     except (LabelsError, ReviewError, StartupError) as exc:

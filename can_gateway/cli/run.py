@@ -31,8 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import asyncio
 
-    from can_gateway.cli import CliError
-    from can_gateway.config import ConfigError, load_settings
+    from can_gateway.cli import CliError, settings_or_error
     from can_gateway.gateway.runtime import StartupError
     from can_gateway.live.bus import BusConfigError
     from can_gateway.live.service import build_service
@@ -50,10 +49,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"bus": bus_overrides} if bus_overrides else {}
     if args.model:
         overrides["model"] = {"path": args.model}
-    try:
-        settings = load_settings(args.config, overrides=overrides)
-    except ConfigError as exc:
-        raise CliError(str(exc)) from None
+    settings = settings_or_error(args.config, overrides=overrides)
     log = configure_logging(settings.log.level, settings.log.format)
     try:
         service = build_service(settings, log=log)
