@@ -43,7 +43,6 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -53,6 +52,7 @@ def todays_replay(log: Path, model: str | None) -> tuple[float, int]:
     """The replay path before the batch engine (kept as the baseline until >= 3x is shown)."""
     from can_gateway.adapters.logfile import read_frames
     from can_gateway.config import Settings
+    from can_gateway.core.contracts import Decision
     from can_gateway.gateway.runtime import build_pipeline
     from can_gateway.replay import REPLAY_BATCH, replay_frames
 
@@ -61,7 +61,7 @@ def todays_replay(log: Path, model: str | None) -> tuple[float, int]:
     with open(os.devnull, "w") as sink:
         write = sink.write
 
-        def on_decision(d: dict[str, Any]) -> None:
+        def on_decision(d: Decision) -> None:
             write(d.line())
 
         stats = replay_frames(
@@ -91,6 +91,65 @@ def native_replay(native: Path, log: Path, model: str | None) -> tuple[float, in
         text=True,
     ).stdout.split()
     return float(out[-2]), int(out[-1])
+
+
+def cli_replay(checkout: Path, log: Path, model: str | None) -> tuple[float, float]:
+    """(wall s, CPU s) of `can-gateway replay LOG --out /dev/null --quiet` run from `checkout`.
+
+    A child process with PYTHONPATH=checkout, so an earlier commit's worktree runs its own
+    code on this interpreter and this log; start-up and model load included (the same for
+    both checkouts). `--engine batch` is the arrays reader under its old name, which every
+    checkout since the batch engine accepts.
+    """
+    cmd = [sys.executable, "-m", "can_gateway", "replay", str(log), "--engine", "batch"]
+    cmd += ["--out", os.devnull, "--quiet"] + (["--model", model] if model else [])
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run(cmd, check=True, env=dict(os.environ, PYTHONPATH=str(checkout)), cwd=checkout)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
+
+
+def compare_checkouts(baseline: Path, log: Path, models: list[str | None], runs: int) -> None:
+    """This checkout's replay against `baseline`'s, alternated pair by pair, medians of `runs`."""
+    rev = (
+        subprocess.run(
+            ["git", "-C", str(baseline), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        or "?"
+    )
+    here = (
+        subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        ).stdout.strip()
+        or "?"
+    )
+    print(f"\nthis checkout ({here}) against {baseline} ({rev}), `replay` as a child process:")
+    for model in models:
+        name = Path(model).name if model else "shipped model"
+        wall: dict[str, list[float]] = {"this": [], "base": []}
+        cpu: dict[str, list[float]] = {"this": [], "base": []}
+        for r in range(runs):
+            for who, checkout in (("this", ROOT), ("base", baseline)):
+                w, c = cli_replay(checkout, log, model)
+                wall[who].append(w)
+                cpu[who].append(c)
+            print(
+                f"  run {r + 1} {name}: this {wall['this'][-1]:.2f} s wall {cpu['this'][-1]:.2f} s CPU,"
+                f" baseline {wall['base'][-1]:.2f} s wall {cpu['base'][-1]:.2f} s CPU",
+                flush=True,
+            )
+        ratios = [a / b for a, b in zip(cpu["this"], cpu["base"], strict=True)]
+        print(
+            f"  {name}: median wall {statistics.median(wall['this']):.2f} s vs"
+            f" {statistics.median(wall['base']):.2f} s; median CPU {statistics.median(cpu['this']):.2f} s"
+            f" vs {statistics.median(cpu['base']):.2f} s; CPU ratio this/baseline, pair by pair:"
+            f" median {statistics.median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f})"
+        )
 
 
 def native_copy(option: str) -> Path | None:
@@ -161,15 +220,9 @@ def floors(
             _, state = scorer.sequence(x[: min(BATCH_WINDOWS, samples - a)], state)
         out["stream"] = time.perf_counter() - start
 
-    decision = {
-        "t": 1765000000.123456,
-        "phase": "loading",
-        "raw_phase": "loading",
-        "confidence": 0.98765,
-        "regen": True,
-        "fault": None,
-        "recovered_kj": 123.456,
-    }
+    from can_gateway.core.contracts import Decision
+
+    decision = Decision(1765000000.123456, "loading", "loading", 0.98765, True, None, 123.456)
     start = time.perf_counter()
     with open(os.devnull, "w") as sink:
         write = sink.write
@@ -260,6 +313,12 @@ def main() -> int:
         default="auto",
         help="directory of the compiled copy (auto: build/native, built if need be); off: no native rows",
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        help="a checkout of an earlier commit (git worktree add DIR REV): run its `replay`"
+        " against this checkout's, alternated, and print the ratio; only that comparison runs",
+    )
     args = parser.parse_args()
 
     from can_gateway.bench.replay import naive_replay_once, replay_once
@@ -269,6 +328,14 @@ def main() -> int:
         return memory(args)
     log, machine_s = cached_log(args.dir, args.hours, args.seed)
     stream_model = ROOT / "models" / "crdnn_stream.onnx"
+    if args.baseline is not None:
+        print(
+            f"log: {machine_s / 3600:.2f} h machine time ({log}); load {os.getloadavg()[0]:.1f};"
+            f" {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+        )
+        models = [args.model] + ([str(stream_model)] if stream_model.exists() else [])
+        compare_checkouts(args.baseline.resolve(), log, models, args.runs)
+        return 0
     print(f"log: {machine_s / 3600:.2f} h machine time, {log.stat().st_size / 1e6:.1f} MB ({log})")
     print(
         f"model: {Path(args.model) if args.model else default_model().name}; "
