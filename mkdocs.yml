@@ -64,6 +64,7 @@ nav:
       - Configuration reference: reference/configuration.md
       - Metrics reference: reference/metrics.md
   - Replay and fleet analysis: replay.md
+  - Y cycles and event scores: cycles.md
   - The models:
       - Overview, training and the study: models/index.md
       - Model cards: models/cards.md

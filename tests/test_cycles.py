@@ -205,3 +205,27 @@ def test_event_scores_count_spurious_segments_and_fragmentation() -> None:
     assert s["spurious_work_segments_per_hour"] == pytest.approx(1 / hours, rel=1e-3)
     # the cycle tracker does not count either blip: one cycle on both sides
     assert s["y_cycles"]["true"] == s["y_cycles"]["predicted"] == 1
+
+
+def test_fleet_rebuilds_each_cycles_energy_from_the_decisions() -> None:
+    """recovered_kj starts again at every entry into loading (blips too): the fleet's
+    cycles carry the energy recovered from one cycle's loading start to the next."""
+    from can_gateway.core.contracts import Decision
+    from can_gateway.fleet.task import DecisionColumns, track_log_cycles
+
+    names = ("travel", "loading", "unloading", "unknown")
+    t, phase = sequence((T, 5), (L, 4), (T, 8), (U, 3), (T, 4), (L, 0.1), (T, 6), (L, 4), (T, 1))
+    collect = DecisionColumns()
+    account = 0.0
+    previous = None
+    for ti, p in zip(t, phase, strict=True):
+        if p == L and previous not in (None, L):
+            account = 0.0  # the regen account's reset, blips included
+        account += 0.25  # 0.25 kJ a decision
+        previous = p
+        collect(Decision(ti, names[p], names[p], 0.9, True, None, round(account, 2)))
+    counts = track_log_cycles(collect)
+    assert len(counts.cycles) == 1  # the 0.1 s loading is a blip, not a cycle
+    c = counts.cycles[0]
+    assert c.cycle_s == pytest.approx(4 + 8 + 3 + 4 + 0.1 + 6)
+    assert c.energy_kj == pytest.approx(0.25 * round(c.cycle_s / P), abs=0.02)

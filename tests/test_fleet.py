@@ -137,7 +137,12 @@ def test_fleet_on_a_running_cluster(fleet_logs, dask_cluster, tmp_path, capsys):
     rows = {r["log"]: r for r in summary}
     assert "last line cut" in rows["day3.log"]["warning"]
     assert [rows[f"day{i}.log"]["machine"] for i in (1, 3, 4, 5)] == ["m1", "m3", "m4", "m5"]
-    assert rows["day4.log"]["y_cycles"] == 2 and rows["day4.log"]["mean_cycle_s"] > 10
+    # one Y cycle a simulated cycle (day4 has two), whatever blips the decisions hold; a
+    # simulated log starts loaded (an unloading first, no cycle), and day3 is cut 38 s in,
+    # before its loading
+    names = ["day1.log", "day2.log.gz", "day3.log", "day4.log", "day5.log"]
+    assert [rows[n]["y_cycles"] for n in names] == [1, 1, 0, 2, 1]
+    assert rows["day4.log"]["mean_cycle_s"] > 10
     assert rows["day1.log"]["accuracy"] > 0.8 and rows["day3.log"]["accuracy"] is None
     csv_lines = (out / "summary.csv").read_text().splitlines()
     assert len(csv_lines) == 7 and csv_lines[0].startswith("machine,log,status,start,end")

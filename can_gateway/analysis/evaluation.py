@@ -28,6 +28,9 @@ Metrics (fractions 0-1, counts as integers):
   previous known phase is the same old one, within BOUNDARY_SEARCH_S; delay =
   supervised time - label time (negative: early); count, matched, median,
   p95 of the delays;
+- events: segment and Y-cycle scores of the labelled decisions (analysis/segments.py:
+  spurious work segments per hour, fragmentation, F1@10/25/50, edit score, Y cycles
+  counted on the labels and on the output, cycle time error);
 - samples: decisions, labelled, unlabelled, and labelled per class.
 """
 
@@ -42,9 +45,10 @@ import numpy as np
 import numpy.typing as npt
 
 from can_gateway.analysis.labels import UNLABELLED, Labels
+from can_gateway.analysis.segments import event_scores
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Decision
-from can_gateway.core.signals import CLASS_NAMES
+from can_gateway.core.signals import CLASS_NAMES, SAMPLE_PERIOD_S
 
 PREDICTED_NAMES = (*CLASS_NAMES, "unknown")
 UNKNOWN_INDEX = len(CLASS_NAMES)
@@ -157,6 +161,8 @@ def score(decisions: Decisions, labels: Labels) -> dict[str, Any]:
         "precision": {k: _float(v) for k, v in precision.items()},
         "recall": {k: _float(v) for k, v in recall.items()},
         "boundary_delay_s": boundary_delays(decisions.t, truth, decisions.phase),
+        # segments and Y cycles on the labelled decisions (analysis/segments.py)
+        "events": event_scores(decisions.t[labelled], y, pred, SAMPLE_PERIOD_S),
         "samples": {
             "decisions": len(decisions),
             "labelled": n,

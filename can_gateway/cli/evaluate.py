@@ -6,7 +6,7 @@ Two forms, both onnxruntime only (no torch):
   `replay` runs; can_gateway.analysis.evaluation), each decision scored against the
   label of its sample: DESIGN.md's keys `accuracy`, `raw_accuracy`,
   `confusion`, `direct_loading_unloading`, `ood_share`, and per-class
-  precision/recall, boundary delays, sample counts. A simulate DIR has
+  precision/recall, boundary delays, event scores (segments, Y cycles), sample counts. A simulate DIR has
   DIR/bus.log and DIR/truth.csv, which is a labels file.
 - `--data DIR` (the older form, kept as it was): DIR/truth.csv's signals as
   windows, labelled like training (the window's last sample, or the
@@ -195,6 +195,23 @@ def print_log_report(result: dict[str, Any], stream: Any) -> None:
             )
         else:
             print(f"boundary {kind}: none of {d['count']} found", file=stream)
+    e = result["events"]
+    y = e["y_cycles"]
+    err = y["cycle_time_error_s"]["median"]
+    f1 = ", ".join(f"F1@{k} {e[f'f1@{k}']:.3f}" for k in (10, 25, 50) if e[f"f1@{k}"] is not None)
+    print(
+        f"events: Y cycles {y['predicted']} in the output, {y['true']} in the labels"
+        + (f", cycle time error median {err:+.2f} s" if err is not None else "")
+        + f"; spurious loading/unloading segments {e['spurious_work_segments']}"
+        + (
+            f" ({e['spurious_work_segments_per_hour']:.1f} an hour)"
+            if e["spurious_work_segments_per_hour"] is not None
+            else ""
+        )
+        + (f"; {f1}" if f1 else "")
+        + (f"; edit {e['edit_score']:.1f}" if e["edit_score"] is not None else ""),
+        file=stream,
+    )
 
 
 def run_data(args: argparse.Namespace) -> int:

@@ -7,11 +7,11 @@ first loading to the start of the next cycle's first loading.
 
 A phase run counts only once it has lasted its phase's minimum duration
 (`CycleConfig`): a 0.1 s unloading inside travel or a 0.6 s loading blip is not a
-segment, and a travel blip inside a loading does not split it. The minima sit
-near half the shortest true segment of 60 simulated cycles of the default
-(training) domain (loading 2.12 s, unloading 1.68 s, travel 3.48 s) and above the
-longest spurious segments seen in replays of recordings (unloading 0.16 s,
-loading 0.64 s); docs/cycles.md has the figures.
+segment, and a travel blip inside a loading does not split it. The minima come
+from the training domain alone: about half the shortest true segment of 60
+simulated cycles of the default domain (loading 2.12 s, unloading 1.68 s; travel
+3.48 s, its minimum set lower so that a short reverse before a re-dig counts);
+docs/cycles.md has the figures.
 
 Unknown (a fault, a gap in the decisions) is no evidence either way; unknown or a
 time gap longer than `max_gap_s` ends an open cycle as aborted (counted, not a

@@ -39,6 +39,7 @@ MIDDLE = [
     "y_cycles",
     "cycles_per_hour",
     "mean_cycle_s",
+    "p90_cycle_s",
     "energy_per_cycle_kj",
     "recovered_kj",
 ]

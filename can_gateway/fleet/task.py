@@ -4,7 +4,8 @@ What belongs here: the job every task shares (settings, model and DBC files as
 bytes, sent to each worker once), their materialisation on the worker, and
 `analyse_log`: one library replay of one log (`_replay`: `replay.replay_log`
 with the job's engine, the array reader by default), the summary row (counters
-of the pipeline, cycles and energy of its RegenAccount, accuracy via
+of the pipeline, the Y cycles of its decisions (core/cycles.py) with the energy
+its RegenAccount recovered in each, accuracy via
 can_gateway.analysis.evaluation when a labels file was found), and the decisions as an
 Arrow table. A log that cannot be
 read comes back as a row whose `status` says why; nothing here raises for a
@@ -27,6 +28,7 @@ import numpy as np
 
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Decision
+from can_gateway.core.cycles import PHASE_CODES, CycleCounts, track_cycles
 from can_gateway.fleet.inputs import LogInput
 
 if TYPE_CHECKING:
@@ -269,13 +271,14 @@ def analyse_log(log: LogInput, job: FleetJob) -> LogOutcome:
     )
     accuracy, label_note = _accuracy(log, collect, stats)
     notes += [label_note] if label_note else []
-    row = summary_row(log, machine, job.model_name, pipeline, stats, accuracy, notes)
+    cycles = track_log_cycles(collect)
+    row = summary_row(log, machine, job.model_name, pipeline, stats, accuracy, notes, cycles)
     row["wall_s"] = round(time.monotonic() - wall0, 3)
     row["cpu_s"] = round(time.process_time() - cpu0, 3)  # the worker process's, scorer thread too
     return LogOutcome(
         row,
         decisions=collect.table(log.name),
-        cycles=_cycles(pipeline),
+        cycles=_cycles(cycles),
         fault_bins=_fault_bins(collect),
     )
 
@@ -308,19 +311,16 @@ def summary_row(
     stats: ReplayStats,
     accuracy: float | None,
     notes: list[str],
+    cycles: CycleCounts,
 ) -> dict[str, Any]:
     """The summary columns of one log (names in outputs.SUMMARY_COLUMNS, then per reason/kind)."""
     c = pipeline.counters
     period = pipeline.period
     account = pipeline.regen_account
     duration = stats.log_s
-    full = [
-        (end - start, j)
-        for (start, end), j in zip(
-            account.completed_cycles_t, account.completed_cycles_j, strict=True
-        )
-        if start is not None
-    ]
+    timed = [cy for cy in cycles.cycles if cy.cycle_s is not None]
+    times = [cy.cycle_s for cy in timed if cy.cycle_s is not None]
+    energies = [cy.energy_kj for cy in timed if cy.energy_kj is not None]
     row: dict[str, Any] = {
         "machine": machine,
         "log": log.name,
@@ -334,15 +334,14 @@ def summary_row(
         "error_frames": c.error_frames,
         "decisions": stats.decisions,
         **{f"{p}_s": round(c.phase_ticks.get(p, 0) * period, 3) for p in PHASES},
-        # RegenAccount's cycles: one per entry into loading (the gateway's own count)
-        "y_cycles": account.completed_cycles,
+        # Y cycles as core/cycles.py counts them: a loading (re-digs merged) and an unloading
+        "y_cycles": len(cycles.cycles),
         "cycles_per_hour": (
-            round(account.completed_cycles * 3600.0 / duration, 2) if duration > 0 else None
+            round(len(cycles.cycles) * 3600.0 / duration, 2) if duration > 0 else None
         ),
-        "mean_cycle_s": round(float(np.mean([d for d, _ in full])), 3) if full else None,
-        "energy_per_cycle_kj": round(float(np.mean([j for _, j in full])) / 1e3, 3)
-        if full
-        else None,
+        "mean_cycle_s": round(float(np.mean(times)), 3) if times else None,
+        "p90_cycle_s": round(float(np.quantile(times, 0.9)), 3) if times else None,
+        "energy_per_cycle_kj": round(float(np.mean(energies)), 3) if energies else None,
         "recovered_kj": round(account.total_energy_j / 1e3, 3),
         "model": model,
         "accuracy": None if accuracy is None else round(accuracy, 6),
@@ -356,13 +355,31 @@ def summary_row(
     return row
 
 
-def _cycles(pipeline: Pipeline) -> list[tuple[float, float | None, float]]:
-    account = pipeline.regen_account
+def track_log_cycles(collect: DecisionColumns) -> CycleCounts:
+    """The Y cycles of a log's decisions (core/cycles.py), with the energy each recovered.
+
+    A decision's `recovered_kj` is the regen account's energy since the last entry into
+    loading (it starts again at each), so the energy so far is rebuilt from its rises.
+    """
+    energy: list[float] = []
+    total = previous = 0.0
+    for kj in collect.recovered_kj:
+        total += kj - previous if kj >= previous else kj
+        previous = kj
+        energy.append(total)
+    codes = [PHASE_CODES.get(p, PHASE_CODES["unknown"]) for p in collect.phase]
+    return track_cycles(collect.t, codes, energy)
+
+
+def _cycles(cycles: CycleCounts) -> list[tuple[float, float | None, float]]:
+    """(end t, or the unloading's start for the last cycle; duration s; energy kJ) a cycle."""
     return [
-        (end, None if start is None else round(end - start, 3), round(j / 1e3, 3))
-        for (start, end), j in zip(
-            account.completed_cycles_t, account.completed_cycles_j, strict=True
+        (
+            c.end_t if c.end_t is not None else c.unloading_start_t,
+            None if c.cycle_s is None else round(c.cycle_s, 3),
+            round(c.energy_kj or 0.0, 3),
         )
+        for c in cycles.cycles
     ]
 
 
