@@ -74,6 +74,37 @@ def pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "ood_share": float(np.mean([r["ood_share"] for r in rows])),
         "regen_while_ood": int(sum(r["regen_while_ood"] for r in rows)),
         "supervised_not_worse_runs": int(sum(r["accuracy"] >= r["raw_accuracy"] for r in rows)),
+        "events": pooled_events(rows),
+    }
+
+
+def pooled_events(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The event scores (analysis/segments.py) over runs: cycle counts, spurious segments per
+    machine hour, and F1@50 / edit score as median and worst run."""
+    ev = [r["events"] for r in rows]
+    true = [e["y_cycles"]["true"] for e in ev]
+    pred = [e["y_cycles"]["predicted"] for e in ev]
+    errors = [abs(p - t) / t for p, t in zip(pred, true, strict=True) if t]
+    hours = sum(r["samples"]["labelled"] for r in rows) * 0.02 / 3600.0
+    spurious = sum(e["spurious_work_segments"] for e in ev)
+    f1 = [e["f1@50"] for e in ev if e["f1@50"] is not None]
+    edit = [e["edit_score"] for e in ev if e["edit_score"] is not None]
+    abs_err = [
+        e["y_cycles"]["cycle_time_error_s"]["median_abs"]
+        for e in ev
+        if e["y_cycles"]["cycle_time_error_s"]["median_abs"] is not None
+    ]
+    return {
+        "y_cycles_true": int(sum(true)),
+        "y_cycles_predicted": int(sum(pred)),
+        "runs_within_2pct": int(sum(err <= 0.02 for err in errors)),
+        "worst_cycle_count_error": max(errors) if errors else None,
+        "spurious_work_segments": int(spurious),
+        "spurious_per_hour": spurious / hours if hours else None,
+        "f1_50_median": float(np.median(f1)) if f1 else None,
+        "f1_50_worst": min(f1) if f1 else None,
+        "edit_median": float(np.median(edit)) if edit else None,
+        "cycle_time_abs_error_median_s": float(np.median(abs_err)) if abs_err else None,
     }
 
 
@@ -202,6 +233,29 @@ def write(path: Path, report: dict[str, Any]) -> None:
             f"| {name} | {p['runs']} | {p['samples']} | {_pct(p['raw_accuracy'])} | {_pct(p['accuracy'])} | "
             f"{p['supervised_not_worse_runs']}/{p['runs']} | {_pct(p['unknown_share'])} | {_pct(p['ood_share'])} | "
             f"{p['direct_loading_unloading']} |"
+        )
+    lines += [
+        "",
+        "Events (`evaluate`'s `events`, analysis/segments.py; Y cycles by core/cycles.py on the "
+        "labels and on the output):",
+        "",
+        "| set | Y cycles true / output | runs within 2 % | worst run | spurious work segments (per machine hour) | F1@50 median / worst | edit median | cycle time abs. error median |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in report["sets"].items():
+        e = s["pooled"]["events"]
+        worst = e["worst_cycle_count_error"]
+        f1m, f1w = e["f1_50_median"], e["f1_50_worst"]
+        err = e["cycle_time_abs_error_median_s"]
+        edit = e["edit_median"]
+        lines.append(
+            f"| {name} | {e['y_cycles_true']} / {e['y_cycles_predicted']} | "
+            f"{e['runs_within_2pct']}/{s['pooled']['runs']} | "
+            f"{'-' if worst is None else f'{100 * worst:.1f} %'} | "
+            f"{e['spurious_work_segments']} ({e['spurious_per_hour']:.2f}) | "
+            f"{'-' if f1m is None else f'{f1m:.3f}'} / {'-' if f1w is None else f'{f1w:.3f}'} | "
+            f"{'-' if edit is None else f'{edit:.1f}'} | "
+            f"{'-' if err is None else f'{err:.2f} s'} |"
         )
     if "scaled" in report:
         sc = report["scaled"]
