@@ -283,7 +283,7 @@ def same(a: tuple[np.ndarray, np.ndarray, float], b: tuple[np.ndarray, np.ndarra
 
 
 CHILD = """
-import time, resource, sys
+import time, sys
 t0 = time.perf_counter()
 import numpy as np
 t1 = time.perf_counter()
@@ -296,7 +296,9 @@ a = np.zeros(1); b = np.zeros(1, dtype=np.int64); c = np.zeros(1, dtype=np.bool_
 st = np.full(7, np.nan); p = np.ones(15)
 fn(a, b, c, a, c, a, c, a, c, st, p, np.zeros(1), np.zeros(1))
 t3 = time.perf_counter()
-print(t1 - t0, t2 - t1, t3 - t2, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+# VmHWM: this program's own peak (ru_maxrss would carry the forking parent's over exec)
+hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")][0].split()[1]
+print(t1 - t0, t2 - t1, t3 - t2, int(hwm) / 1024)
 """
 
 
@@ -376,7 +378,7 @@ def main() -> int:
         print(
             f"\nnumba in a fresh process: numpy import {med[0]:.2f} s, numba import {med[1]:.2f} s;"
             f" first call compiling {cold[2]:.2f} s, from the on-disk cache {med[2]:.2f} s;"
-            f" peak RSS {med[3]:.0f} MB (numpy alone: see the service's own figure)"
+            f" peak RSS {med[3]:.0f} MB (numpy and numba imported, one kernel compiled)"
         )
     return 0 if ok else 1
 
