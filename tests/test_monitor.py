@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from can_gateway.core.contracts import FaultCode
+from can_gateway.core.contracts import Decoded, FaultCode, Rejected
 from can_gateway.core.monitor import (
     E2E_ERROR_REASONS,
     IMPLAUSIBLE_REASONS,
@@ -25,17 +25,14 @@ DRV = "WL_Drive"
 PERIOD = 0.02
 
 
-@dataclass(frozen=True)
-class FakeDecoded:
-    message: str
-    values: dict[str, float]
-    counter: int
+def FakeDecoded(message: str, values: dict[str, float], counter: int) -> Decoded:  # noqa: N802
+    """The codec's Decoded for a frame from source address 0 (the tests' shorthand)."""
+    return Decoded(message, values, counter, 0)
 
 
-@dataclass(frozen=True)
-class FakeRejected:
-    reason: str
-    message: str | None = None
+def FakeRejected(reason: str, message: str | None = None) -> Rejected:  # noqa: N802
+    """The codec's Rejected; `reason` may be one RejectReason does not name (a future one)."""
+    return Rejected(reason, message)  # type: ignore[arg-type]
 
 
 HYD_VALUES = {"BucketCylPressureDiff": 20.0, "BoomCylPressureDiff": 80.0}

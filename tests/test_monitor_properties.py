@@ -8,11 +8,11 @@ carried data for it was accepted.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from can_gateway.core import contracts
 from can_gateway.core.monitor import (
     GOOD_CHECKS,
     InputMonitor,
@@ -37,17 +37,13 @@ NO_DATA_REASONS = {
 }
 
 
-@dataclass(frozen=True)
-class Decoded:
-    message: str
-    values: dict[str, float]
-    counter: int
+def Decoded(message: str, values: dict[str, float], counter: int) -> contracts.Decoded:  # noqa: N802
+    """The codec's Decoded for a frame from source address 0 (the tests' shorthand)."""
+    return contracts.Decoded(message, values, counter, 0)
 
 
-@dataclass(frozen=True)
-class Rejected:
-    reason: str
-    message: str | None = None
+def Rejected(reason: str, message: str | None = None) -> contracts.Rejected:  # noqa: N802
+    return contracts.Rejected(reason, message)  # type: ignore[arg-type]
 
 
 odd_floats = st.sampled_from([math.nan, math.inf, -math.inf, 1e9, -1e9, 0.0, 3.0, 2.5])
@@ -236,7 +232,7 @@ class SteadyCaller:
     def on_frame(self, t: float, name: str, result):
         from can_gateway.core.plausibility import check_values, rate_interval
 
-        if isinstance(result, Decoded) and name in self.checks and math.isfinite(t):
+        if isinstance(result, contracts.Decoded) and name in self.checks and math.isfinite(t):
             prev_t, prev_values = self.previous.get(name, (None, {}))
             accepted, _, _ = check_values(
                 self.checks[name], result.values, prev_values, rate_interval(t, prev_t, 0.02)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 if TYPE_CHECKING:
     from can_gateway.core.plausibility import MessageSpec
@@ -160,9 +160,6 @@ class Decoded(_DecodedFields):
     """
 
     __slots__ = ()
-    # Not a field: lets the monitor ask any result for its reason without a failed
-    # lookup (an AttributeError per accepted frame).
-    reason: ClassVar[None] = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -38,9 +38,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from numbers import Integral
-from typing import Any, Final, NamedTuple, Protocol
+from typing import Any, Final, NamedTuple
 
-from can_gateway.core.contracts import FaultCode
+from can_gateway.core.contracts import Decoded, FaultCode, Rejected
 from can_gateway.core.e2e import COUNTER_MODULO, counter_delta
 from can_gateway.core.plausibility import (
     MessageSpec,
@@ -142,26 +142,6 @@ class MonitorConfig:
             raise ValueError(
                 "forward_jump_s must be > 0 and 0 <= backwards_tolerance_s < backwards_reset_s"
             )
-
-
-class DecodedFrame(Protocol):
-    """What the monitor reads from the codec's `Decoded` (core does not import adapters)."""
-
-    @property
-    def message(self) -> str: ...
-    @property
-    def values(self) -> Mapping[str, float]: ...
-    @property
-    def counter(self) -> int: ...
-
-
-class RejectedFrame(Protocol):
-    """What the monitor reads from the codec's `Rejected`; `reason` is a str or a str enum."""
-
-    @property
-    def reason(self) -> Any: ...
-    @property
-    def message(self) -> str | None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -363,7 +343,7 @@ class InputMonitor:
     # -- frames -------------------------------------------------------------
 
     def on_frame(
-        self, t: float, message: str | None, result: DecodedFrame | RejectedFrame
+        self, t: float, message: str | None, result: Decoded | Rejected
     ) -> FrameVerdict:
         """Book one received frame: `result` is the codec's Decoded or Rejected."""
         self._counters["frames"] += 1
@@ -386,13 +366,15 @@ class InputMonitor:
             self.reset()
         self._last_frame_t = t if last is None else max(t, last)
 
-        name = message if message is not None else getattr(result, "message", None)
-        reason = getattr(result, "reason", None)
-        if reason is not None:
-            return self._on_rejected(t, name, str(getattr(reason, "value", reason)))
-        return self._on_decoded(
-            t, name, getattr(result, "counter", None), getattr(result, "values", None)
-        )
+        if isinstance(result, Rejected):
+            # RejectReason is a StrEnum: str() is its value (a reason this monitor does not
+            # know is judged as not believable, below)
+            name = message if message is not None else result.message
+            return self._on_rejected(t, name, str(result.reason))
+        if isinstance(result, Decoded):
+            name = message if message is not None else result.message
+            return self._on_decoded(t, name, result.counter, result.values)
+        return self._on_decoded(t, message, None, None)  # not a codec result: malformed
 
     def _on_rejected(self, t: float, message: str | None, reason: str) -> FrameVerdict:
         rx = self._receivers.get(message) if message is not None else None
