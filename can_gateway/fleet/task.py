@@ -29,6 +29,7 @@ import numpy as np
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Decision
 from can_gateway.core.cycles import PHASE_CODES, CycleCounts, track_cycles
+from can_gateway.core.identity import COMPONENT_ID, TP_CM, TP_DT, VEHICLE_ID, IdentityCounter
 from can_gateway.fleet.inputs import LogInput
 
 if TYPE_CHECKING:
@@ -208,27 +209,49 @@ def failed_row(log: LogInput, reason: str) -> dict[str, Any]:
     }
 
 
+# What the identity reader looks at: TP.CM and TP.DT (PDU1, any destination) and the two
+# identities (PDU2), by the identifier's PGN bits; every other frame passes untouched.
+_TRANSPORT_PGNS = (TP_CM, TP_DT)
+_IDENTITY_PGNS = (VEHICLE_ID, COMPONENT_ID)
+
+
+def _identity_frame(can_id: int) -> bool:
+    return (can_id >> 8) & 0x3FF00 in _TRANSPORT_PGNS or (can_id >> 8) & 0x3FFFF in _IDENTITY_PGNS
+
+
 class _AddressCounter:
-    """Counts the source address (low byte) of extended data frames as they pass
-    (a `replay.FrameTap`)."""
+    """Counts the source address (low byte) of extended data frames as they pass, and
+    reads the machine's Vehicle and Component Identification on the way (core/identity.py;
+    a `replay.FrameTap`)."""
 
     def __init__(self) -> None:
         self.counts: Counter[int] = Counter()
+        self.identity = IdentityCounter()
 
     def frames(self, frames: Iterable[Frame]) -> Iterator[Frame]:
         counts = self.counts
+        identity = self.identity
         for frame in frames:
             if frame[3] and not frame[5]:  # is_extended and not is_error
                 counts[frame[1] & 0xFF] += 1
+                if _identity_frame(frame[1]):
+                    identity.on_frame(frame[1], frame[2])
             yield frame
 
     def chunks(self, chunks: Iterable[FrameArrays]) -> Iterator[FrameArrays]:
-        """The same count over the array reader's chunks, one array operation a chunk."""
+        """The same over the array reader's chunks: one array operation a chunk, and the
+        few transport and identity frames one by one."""
         counts = self.counts
         for arrays in chunks:
             mask = arrays.is_extended & ~arrays.is_error
             found, n = np.unique(arrays.can_id[mask] & 0xFF, return_counts=True)
             counts.update(dict(zip(found.tolist(), n.tolist(), strict=True)))
+            pgn = arrays.can_id >> 8
+            wanted = np.isin(pgn & 0x3FF00, _TRANSPORT_PGNS) | np.isin(
+                pgn & 0x3FFFF, _IDENTITY_PGNS
+            )
+            for i in np.flatnonzero(mask & wanted).tolist():
+                self.identity.on_frame(int(arrays.can_id[i]), arrays.payload(i))
             yield arrays
 
     def machine(self, own_address: int) -> str:
@@ -266,9 +289,18 @@ def analyse_log(log: LogInput, job: FleetJob) -> LogOutcome:
         return LogOutcome(failed_row(log, f"{log.path}: cannot read the log: {exc}"))
     if not len(collect):
         return LogOutcome(failed_row(log, f"{log.path}: no decisions (the log holds no frames)"))
-    machine = log.machine or (
-        addresses.machine(settings.gateway.source_address) if addresses else "unknown"
-    )
+    machine = log.machine
+    if machine is None and addresses is not None:
+        machine, identity_note = addresses.identity.name()
+        notes += [identity_note] if identity_note else []
+        if machine is None:
+            machine = addresses.machine(settings.gateway.source_address)
+            notes.append(
+                f"machine named {machine} by its source addresses: the log has no Vehicle or"
+                " Component Identification and no --machine-from was given, so machines of"
+                " one model share this name"
+            )
+    machine = machine or "unknown"
     accuracy, label_note = _accuracy(log, collect, stats)
     notes += [label_note] if label_note else []
     cycles = track_log_cycles(collect)
