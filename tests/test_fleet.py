@@ -167,7 +167,7 @@ def test_fleet_on_a_running_cluster(fleet_logs, dask_cluster, tmp_path, capsys):
     page = (out / "report.html").read_text()
     for figure in ("phase-share", "cycle-time", "energy-per-cycle", "faults"):
         assert f'id="{figure}"' in page
-    assert page.count("data:image/png;base64,") == 4 and 'class="failed"' in page
+    assert page.count("data:image/png;base64,") == 5 and 'class="failed"' in page
 
     with Client(dask_cluster, timeout=10) as client:  # the cluster is still serving
         assert len(client.scheduler_info(n_workers=-1)["workers"]) == 2

@@ -36,6 +36,7 @@ MIDDLE = [
     "loading_s",
     "unloading_s",
     "unknown_s",
+    "regen_s",
     "y_cycles",
     "cycles_per_hour",
     "mean_cycle_s",

@@ -1,9 +1,11 @@
 """report.html: one self-contained page over a fleet run (PNG figures embedded, no script).
 
-What belongs here: the four figures (phase share per machine, cycle-time
-distribution, energy per cycle, faults over time) drawn with matplotlib's Agg
-backend from the summary rows, the cycles and the fault bins, and the page
-around them with the summary table. Opens from disk in any browser: no
+What belongs here: a row per machine (hours, Y cycles per hour, cycle time mean and
+p90, energy per cycle, regeneration share, fault minutes), the five figures (phase
+share per machine, cycle-time distribution, energy per cycle, fault minutes per
+machine, faults over time when the logs lie within two weeks) drawn with
+matplotlib's Agg backend from the summary rows, the cycles and the fault bins, and
+the page around them with the summary table. Opens from disk in any browser: no
 server, no network, no JavaScript.
 """
 
@@ -41,6 +43,63 @@ TABLE_COLUMNS = [
     "accuracy",
     "warning",
 ]
+
+
+MACHINE_COLUMNS = [
+    "machine",
+    "logs",
+    "hours",
+    "y_cycles",
+    "cycles_per_hour",
+    "mean_cycle_s",
+    "p90_cycle_s",
+    "energy_per_cycle_kj",
+    "regen_share",
+    "fault_minutes",
+]
+
+
+def per_machine_rows(
+    ok: Sequence[dict[str, Any]], cycles: Sequence[tuple[str, str, float, float | None, float]]
+) -> list[dict[str, Any]]:
+    """One row per machine over its ok logs: hours, Y cycles (core/cycles.py's, as the
+    summary counts them), cycle time mean and p90 and energy per cycle over its timed
+    cycles, the share of time with RegenEnable, minutes with any fault."""
+    import numpy as np
+
+    out = []
+    for machine in sorted({r["machine"] for r in ok}):
+        rows = [r for r in ok if r["machine"] == machine]
+        seconds = sum(r.get("duration_s") or 0.0 for r in rows)
+        count = sum(r.get("y_cycles") or 0 for r in rows)
+        timed = [c for c in cycles if c[0] == machine and c[3] is not None]
+        times = [float(c[3]) for c in timed if c[3] is not None]
+        regen = [r.get("regen_s") for r in rows]
+        faults = sum(
+            v
+            for r in rows
+            for k, v in r.items()
+            if k.startswith("fault_") and k.endswith("_s") and v
+        )
+        out.append(
+            {
+                "machine": machine,
+                "logs": len(rows),
+                "hours": round(seconds / 3600.0, 3),
+                "y_cycles": count,
+                "cycles_per_hour": round(count * 3600.0 / seconds, 2) if seconds else None,
+                "mean_cycle_s": round(float(np.mean(times)), 2) if times else None,
+                "p90_cycle_s": round(float(np.quantile(times, 0.9)), 2) if times else None,
+                "energy_per_cycle_kj": round(float(np.mean([c[4] for c in timed])), 2)
+                if timed
+                else None,
+                "regen_share": round(sum(regen) / seconds, 4)  # type: ignore[arg-type]
+                if seconds and all(v is not None for v in regen)
+                else None,
+                "fault_minutes": round(faults / 60.0, 2),
+            }
+        )
+    return out
 
 
 def _png(fig: Any) -> str:
@@ -102,6 +161,39 @@ def _distribution(per_machine: dict[str, list[float]], xlabel: str) -> str:
     return _png(fig)
 
 
+def _fault_minutes(rows: Sequence[dict[str, Any]]) -> str:
+    """Minutes with each fault per machine (stacked bars): a scale the data always fits."""
+    import matplotlib.pyplot as plt
+
+    minutes: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    for r in rows:
+        for key, value in r.items():
+            if key.startswith("fault_") and key.endswith("_s") and value:
+                minutes[r["machine"]][key[len("fault_") : -2]] += value / 60.0
+    machines = sorted({r["machine"] for r in rows})
+    kinds = sorted({k for m in minutes.values() for k in m})
+    fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * max(1, len(machines))))
+    if kinds:
+        left = [0.0] * len(machines)
+        for kind in kinds:
+            value = [minutes[m].get(kind, 0.0) for m in machines]
+            ax.barh(machines, value, left=left, label=kind)
+            left = [a + b for a, b in zip(left, value, strict=True)]
+        ax.legend(ncol=3, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
+    else:
+        ax.text(0.5, 0.5, "no faults", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("minutes with the fault")
+    return _png(fig)
+
+
+MAX_TIMELINE_DAYS = 14.0  # a longer span than this of fault bins is not drawn as one line
+
+
+def timeline_span_days(fault_bins: Sequence[tuple[float, str, int]]) -> float:
+    starts = [t for t, _, _ in fault_bins]
+    return (max(starts) - min(starts)) / 86400.0 if starts else 0.0
+
+
 def _faults_over_time(fault_bins: Sequence[tuple[float, str, int]], period_s: float) -> str:
     import matplotlib.pyplot as plt
 
@@ -109,7 +201,19 @@ def _faults_over_time(fault_bins: Sequence[tuple[float, str, int]], period_s: fl
     for start, kind, n in fault_bins:
         by_kind[kind][start] += n * period_s
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    if by_kind:
+    span_days = timeline_span_days(fault_bins)
+    if by_kind and span_days > MAX_TIMELINE_DAYS:
+        # logs from far-apart days (or a logger whose clock starts at 1970): one time axis
+        # over all of them would squeeze every fault into a few pixels
+        ax.text(
+            0.5,
+            0.5,
+            f"the logs span {span_days:.0f} days: see the fault minutes per machine",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+        )
+    elif by_kind:
         for kind, series in sorted(by_kind.items()):
             times = sorted(series)
             when: Any = [dt.datetime.fromtimestamp(t, tz=dt.UTC) for t in times]  # dates on x
@@ -166,8 +270,26 @@ def write_report(
             "Recovered energy per cycle",
             _distribution(_per_machine(cycles, 4), "recovered energy [kJ]"),
         ),
-        ("faults", "Faults over time", _faults_over_time(fault_bins, period_s)),
+        ("fault-minutes", "Fault minutes per machine", _fault_minutes(ok)),
+        (
+            "faults",
+            "Faults over time"
+            + (
+                f" (not drawn: the logs span {span:.0f} days; see the fault minutes per machine)"
+                if (span := timeline_span_days(fault_bins)) > MAX_TIMELINE_DAYS
+                else ""
+            ),
+            _faults_over_time(fault_bins, period_s),
+        ),
     ]
+    machines = per_machine_rows(ok, cycles)
+    machine_head = "".join(f"<th>{html.escape(c)}</th>" for c in MACHINE_COLUMNS)
+    machine_body = "".join(
+        "<tr>"
+        + "".join(f"<td>{html.escape(_cell(m.get(c)))}</td>" for c in MACHINE_COLUMNS)
+        + "</tr>\n"
+        for m in machines
+    )
     failed = len(summary) - len(ok)
     head = "".join(f"<th>{html.escape(c)}</th>" for c in TABLE_COLUMNS)
     body = "".join(
@@ -198,6 +320,9 @@ tr.failed td {{ background: #fde0dd; }}
 <h1>{html.escape(title)}</h1>
 <p>{len(summary)} logs, {len(ok)} ok, {failed} failed; {len({r["machine"] for r in ok})} machines.
 Made {made}.</p>
+<section><h2>Machines</h2>
+<table id="machines"><thead><tr>{machine_head}</tr></thead><tbody>
+{machine_body}</tbody></table></section>
 {sections}<section><h2>Summary</h2>
 <table id="summary"><thead><tr>{head}</tr></thead><tbody>
 {body}</tbody></table></section>

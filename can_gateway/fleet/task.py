@@ -304,7 +304,9 @@ def analyse_log(log: LogInput, job: FleetJob) -> LogOutcome:
     accuracy, label_note = _accuracy(log, collect, stats)
     notes += [label_note] if label_note else []
     cycles = track_log_cycles(collect)
-    row = summary_row(log, machine, job.model_name, pipeline, stats, accuracy, notes, cycles)
+    row = summary_row(
+        log, machine, job.model_name, pipeline, stats, accuracy, notes, cycles, sum(collect.regen)
+    )
     row["wall_s"] = round(time.monotonic() - wall0, 3)
     row["cpu_s"] = round(time.process_time() - cpu0, 3)  # the worker process's, scorer thread too
     return LogOutcome(
@@ -344,6 +346,7 @@ def summary_row(
     accuracy: float | None,
     notes: list[str],
     cycles: CycleCounts,
+    regen_decisions: int = 0,
 ) -> dict[str, Any]:
     """The summary columns of one log (names in outputs.SUMMARY_COLUMNS, then per reason/kind)."""
     c = pipeline.counters
@@ -366,6 +369,7 @@ def summary_row(
         "error_frames": c.error_frames,
         "decisions": stats.decisions,
         **{f"{p}_s": round(c.phase_ticks.get(p, 0) * period, 3) for p in PHASES},
+        "regen_s": round(regen_decisions * period, 3),
         # Y cycles as core/cycles.py counts them: a loading (re-digs merged) and an unloading
         "y_cycles": len(cycles.cycles),
         "cycles_per_hour": (
