@@ -42,6 +42,19 @@ def gateway_messages(db: Database) -> tuple[str, ...]:
     return tuple(m.name for m in db.messages if GATEWAY_NODE in (m.senders or []))
 
 
+def encode_strict(message: Message, data: dict[str, float]) -> bytes:
+    """cantools' strict encoding of one message; a value it cannot send is a ValueError.
+
+    cantools says so with its own EncodeError, which is no ValueError; the codecs'
+    contract (core.contracts.FrameCodec) and the command encoder that relies on it say
+    ValueError or KeyError.
+    """
+    try:
+        return bytes(message.encode(data, scaling=True, padding=True, strict=True))
+    except cantools.database.errors.EncodeError as exc:
+        raise ValueError(str(exc)) from exc
+
+
 class Codec:
     """Encodes and decodes the messages of one DBC, matched by J1939 PGN."""
 
@@ -110,7 +123,7 @@ class Codec:
         data = dict(values)
         data["Counter"] = counter
         data["Checksum"] = 0
-        payload = message.encode(data, scaling=True, padding=True, strict=True)
+        payload = encode_strict(message, data)
         return e2e.protect(self.pgn(name), bytearray(payload), counter)
 
     @staticmethod
@@ -123,7 +136,7 @@ class Codec:
         data = dict(values)
         data["MessageCounter"] = counter
         data["MessageChecksum"] = 0
-        payload = message.encode(data, scaling=True, padding=True, strict=True)
+        payload = encode_strict(message, data)
         can_id = frame_id if frame_id is not None else message.frame_id
         return e2e.protect_j1939_71(can_id, bytearray(payload), counter)
 

@@ -683,7 +683,9 @@ class MappedCodec:
             data[signal_name] = value
         if isinstance(cmd.counter, str):
             data[cmd.counter] = counter
-        payload = bytearray(message.encode(data, scaling=True, padding=True, strict=True))
+        from can_gateway.codec.dbc import encode_strict
+
+        payload = bytearray(encode_strict(message, data))
         if cmd.crc or cmd.counter is True:
             pgn = e2e.pgn_of(message.frame_id)
             if cmd.crc:
