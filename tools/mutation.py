@@ -1,4 +1,4 @@
-"""Mutation testing of the safety core (can_gateway/core/), one module at a time.
+"""Mutation testing of the safety modules (core/ and the command encoding), one at a time.
 
     nice -n 10 .venv/bin/python tools/mutation.py --json reports/mutation.json
     .venv/bin/python tools/mutation.py --module monitor --json /tmp/m.json
@@ -94,6 +94,8 @@ MODULES: dict[str, SafetyModule] = {
     "j1939": SafetyModule(
         "can_gateway/core/j1939.py", ("tests/test_j1939.py", "tests/test_j1939_properties.py")
     ),
+    # Not the pure core, but the last step of every command: ids, value sets, counters.
+    "commands": SafetyModule("can_gateway/gateway/commands.py", ("tests/test_commands.py",)),
 }
 
 KILLED_CODES = {1, 3}
