@@ -25,7 +25,8 @@ The envelope has three parts:
 
 Hysteresis: the guard enters out-of-distribution after `enter_s` (0.1 s) of
 continuous evidence (any range or level check failing) and leaves it after
-`exit_s` (15 s) without any. The long exit bridges the unloaded leg of a Y
+`exit_s` (15 s) without any (a stretch within 1 ns of either counts as reaching it:
+timestamps are floats). The long exit bridges the unloaded leg of a Y
 cycle, where a machine with 3x pressures has its level dip under the limit
 for 3-30 s (design seeds: with 3 s it left and re-entered once a cycle, with
 15 s two to eight times in 30 cycles); a machine inside the envelope never
