@@ -79,6 +79,7 @@ MODULES: dict[str, SafetyModule] = {
             "tests/test_supervisor.py",
             "tests/test_supervisor_lag.py",
             "tests/test_supervisor_properties.py",
+            "tests/test_supervisor_reference.py",
         ),
     ),
     "strategy": SafetyModule(

@@ -1,0 +1,213 @@
+"""The supervisor's decoder against a plain numpy HMM written from the module docs.
+
+The transition table (sticky self-transitions 1 - dt / mean duration under Kaldi's
+self-loop scale, the exits' shares, the grammar's drops), the initial belief, the forward
+filter (predict, weigh by the floored scaled likelihood, normalise), the blind predict and
+the forgetting of a long fault, and the fixed-lag smoother's decision: each is computed
+here with matrices, independently of the supervisor's unrolled loops, and must agree to
+rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from can_gateway.core.contracts import FaultCode
+from can_gateway.core.signals import SAMPLE_PERIOD_S, Phase
+from can_gateway.core.supervisor import (
+    KNOWN_PHASES,
+    Y_CYCLE_TRANSITIONS,
+    HiddenState,
+    PhaseSupervisor,
+    SupervisorConfig,
+)
+
+DT = SAMPLE_PERIOD_S
+T, L, U, X = Phase.TRAVEL, Phase.LOADING, Phase.UNLOADING, Phase.UNKNOWN
+E, LO, F, UN = HiddenState  # empty travel, loading, loaded (full) travel, unloading
+PHASE_OF = {E: T, LO: L, F: T, UN: U}
+FLOOR = 1e-6
+
+
+def reference_matrix(cfg: SupervisorConfig) -> np.ndarray:
+    mean = {
+        E: cfg.mean_travel_s,
+        LO: cfg.mean_loading_s,
+        F: cfg.mean_travel_s,
+        UN: cfg.mean_unloading_s,
+    }
+    odd, redig = cfg.out_of_order_share, cfg.redig_share
+    exits = {
+        E: {LO: 1 - odd, UN: odd},
+        LO: {F: 1 - odd, UN: odd},
+        F: {UN: 1 - redig, LO: redig},
+        UN: {E: 1 - odd, LO: odd},
+    }
+    a = np.zeros((4, 4))
+    for i in HiddenState:
+        shares = {
+            j: w
+            for j, w in exits[i].items()
+            if w > 0
+            and (
+                PHASE_OF[i] == PHASE_OF[j] or (PHASE_OF[i], PHASE_OF[j]) in cfg.allowed_transitions
+            )
+        }
+        total = sum(shares.values())
+        leave = DT / mean[i] if total > 0 else 0.0
+        scale = cfg.travel_self_loop_scale if PHASE_OF[i] == T else cfg.work_self_loop_scale
+        if 0 < leave < 1:
+            leave = leave**scale / (leave**scale + (1 - leave) ** scale)
+        a[i, i] = 1 - leave
+        for j, w in shares.items():
+            a[i, j] += leave * w / total
+    return a
+
+
+def reference_initial(cfg: SupervisorConfig) -> np.ndarray:
+    travel, loading, unloading = np.asarray(cfg.class_prior) / sum(cfg.class_prior)
+    return np.array([travel / 2, loading, travel / 2, unloading])
+
+
+def reference_evidence(cfg: SupervisorConfig, p: list[float]) -> np.ndarray:
+    scaled = (np.maximum(p, FLOOR) / np.asarray(cfg.class_prior)) ** cfg.evidence_weight
+    return np.array([scaled[0], scaled[1], scaled[0], scaled[2]])
+
+
+def normalised(v: np.ndarray) -> np.ndarray:
+    return v / v.sum()
+
+
+configs = st.builds(
+    SupervisorConfig,
+    mean_travel_s=st.floats(0.5, 30.0),
+    mean_loading_s=st.floats(0.02, 10.0),
+    mean_unloading_s=st.floats(0.02, 10.0),
+    redig_share=st.floats(0.0, 1.0),
+    out_of_order_share=st.floats(0.0, 1.0),
+    class_prior=st.tuples(st.floats(0.05, 1.0), st.floats(0.05, 1.0), st.floats(0.05, 1.0)),
+    evidence_weight=st.floats(0.1, 1.0),
+    travel_self_loop_scale=st.floats(0.05, 1.0),
+    work_self_loop_scale=st.floats(0.01, 1.0),
+    lag_samples=st.just(0),
+    allowed_transitions=st.sampled_from(
+        [Y_CYCLE_TRANSITIONS, Y_CYCLE_TRANSITIONS | {(L, U), (U, L)}, frozenset({(T, L), (L, T)})]
+    ),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(configs)
+def test_the_transition_table_is_the_documented_one(cfg: SupervisorConfig) -> None:
+    a = np.array(cfg.transition_matrix())
+    assert np.allclose(a, reference_matrix(cfg), rtol=1e-12, atol=1e-15)
+    assert np.allclose(a.sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        SupervisorConfig(),
+        SupervisorConfig(travel_self_loop_scale=1.0, work_self_loop_scale=1.0),
+        SupervisorConfig(mean_loading_s=DT, mean_unloading_s=DT),  # leave in one sample
+        SupervisorConfig(redig_share=0.0, out_of_order_share=0.0),
+        SupervisorConfig(redig_share=1.0, out_of_order_share=1.0),
+    ],
+)
+def test_the_transition_table_of_typical_and_edge_configs(cfg: SupervisorConfig) -> None:
+    assert np.allclose(np.array(cfg.transition_matrix()), reference_matrix(cfg), atol=1e-15)
+
+
+@pytest.mark.parametrize("prior", [(1 / 3, 1 / 3, 1 / 3), (0.81, 0.115, 0.075), (2.0, 1.0, 1.0)])
+def test_the_initial_belief_is_the_prior_with_travel_split_in_two(prior) -> None:
+    cfg = SupervisorConfig(class_prior=prior)
+    assert np.allclose(cfg.initial_belief(), reference_initial(cfg), rtol=1e-12)
+    assert np.allclose(PhaseSupervisor(cfg).belief, reference_initial(cfg), rtol=1e-12)
+
+
+probability_rows = st.lists(
+    st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 1.0)).filter(
+        lambda r: sum(r) > 0.05
+    ),
+    min_size=1,
+    max_size=60,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(configs, probability_rows, st.sampled_from([None, 0.0, 1e-9]))
+def test_the_forward_filter_is_predict_weigh_normalise(cfg, rows, hard_zero) -> None:
+    sup = PhaseSupervisor(cfg)
+    a = reference_matrix(cfg)
+    belief = reference_initial(cfg)
+    for k, raw in enumerate(rows):
+        p = [float(v) / sum(raw) for v in raw]
+        if hard_zero is not None:
+            p = [hard_zero if i == k % 3 else v for i, v in enumerate(p)]
+            p = [v / sum(p) for v in p]
+        sup.step(k * DT, p, True)
+        belief = normalised((belief @ a) * reference_evidence(cfg, p))
+        assert np.allclose(sup.belief, belief, rtol=1e-9, atol=1e-300)
+        assert np.allclose(sup.phase_belief(), [belief[0] + belief[2], belief[1], belief[3]])
+
+
+def test_without_evidence_the_belief_moves_through_the_table_then_is_forgotten() -> None:
+    cfg = SupervisorConfig(lag_samples=0, forget_after_s=0.2)  # 10 samples
+    sup = PhaseSupervisor(cfg)
+    a = reference_matrix(cfg)
+    belief = reference_initial(cfg)
+    t = 0.0
+    for _ in range(30):
+        p = [0.1, 0.8, 0.1]
+        sup.step(t, p, True)
+        belief = normalised((belief @ a) * reference_evidence(cfg, p))
+        t += DT
+    assert sup.phase == L
+    for k in range(1, 10):  # invalid inputs: no evidence, predict only
+        out = sup.step(t, None, False, FaultCode.INPUT_TIMEOUT)
+        belief = normalised(belief @ a)
+        assert np.allclose(sup.belief, belief, rtol=1e-12), k
+        assert out.fault == FaultCode.INPUT_TIMEOUT and sup.last_known_phase == L
+        t += DT
+    sup.step(t, None, False, FaultCode.INPUT_TIMEOUT)  # the tenth: forgotten
+    assert np.allclose(sup.belief, reference_initial(cfg))
+    assert sup.last_known_phase == X
+    assert cfg.forget_after_samples == 10
+
+
+@pytest.mark.parametrize(("seconds", "samples"), [(0.0, 1), (0.02, 1), (0.03, 2), (0.2, 10)])
+def test_forgetting_counts_whole_samples(seconds: float, samples: int) -> None:
+    assert SupervisorConfig(forget_after_s=seconds).forget_after_samples == samples
+
+
+@settings(max_examples=40, deadline=None)
+@given(probability_rows, st.integers(1, 6))
+def test_the_smoothed_decision_is_filter_times_backward_message(rows, lag) -> None:
+    """The decision about sample k, made when sample k + lag arrives: the filtered belief at
+    k times the backward message of samples k+1..k+lag; its confidence is the smoothed
+    belief of the phase decided."""
+    cfg = SupervisorConfig(lag_samples=lag, min_confidence=0.0, hold_low_confidence_s=10.0)
+    rows = [[float(v) / sum(r) for v in r] for r in rows] + [[0.9, 0.05, 0.05]] * lag
+    sup = PhaseSupervisor(cfg)
+    a = reference_matrix(cfg)
+    filtered = []
+    belief = reference_initial(cfg)
+    for p in rows:
+        belief = normalised((belief @ a) * reference_evidence(cfg, p))
+        filtered.append(belief)
+    decisions = [sup.step(k * DT, p, True) for k, p in enumerate(rows)][lag:]
+    last = X
+    for k, decision in enumerate(decisions):
+        beta = np.ones(4)
+        for p in reversed(rows[k + 1 : k + 1 + lag]):
+            beta = normalised(a @ (reference_evidence(cfg, p) * beta))
+        smoothed = normalised(filtered[k] * beta)
+        by_phase = {T: smoothed[0] + smoothed[2], L: smoothed[1], U: smoothed[3]}
+        allowed = [ph for ph in KNOWN_PHASES if last == X or cfg.allows(last, ph)]
+        assert decision.phase in allowed
+        assert decision.confidence == pytest.approx(by_phase[decision.phase], rel=1e-9)
+        assert by_phase[decision.phase] >= max(by_phase[ph] for ph in allowed) - 1e-12
+        last = decision.phase
