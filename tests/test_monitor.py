@@ -733,3 +733,13 @@ def test_a_recovering_sample_names_no_stale_message() -> None:
     for _ in range(4):
         sample = feeder.cycle()
     assert not sample.valid and sample.fault is FaultCode.STARTING and sample.stale == ()
+
+
+def test_a_rejected_frame_naming_its_message_oddly_is_booked_not_a_crash() -> None:
+    """Every frame gets a verdict: a rejection whose message name is not a string (not
+    hashable, even) is booked under its reason, as a decoded frame's is unmonitored."""
+    m = InputMonitor(default_message_specs())
+    assert not m.on_frame(0.0, None, FakeRejected("bad_crc", ["M"])).accepted  # type: ignore[arg-type]
+    assert m.on_frame(0.0, None, FakeDecoded(["M"], {}, 0)).reason == "unmonitored_message"  # type: ignore[arg-type]
+    counts = m.counters()
+    assert counts["frames"] == 2 and counts["verdict.bad_crc"] == 1

@@ -395,8 +395,8 @@ class InputMonitor:
         )
 
     def _on_rejected(self, t: float, message: str | None, reason: str) -> FrameVerdict:
-        rx = self._receivers.get(message) if message is not None else None
-        if message is None or rx is None:
+        rx = self._receivers.get(message) if isinstance(message, str) else None
+        if rx is None:
             return self._verdict(FrameVerdict(reason, False, message))
         self._expire_one(message, rx, t)
         if reason in E2E_ERROR_REASONS:
