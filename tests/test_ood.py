@@ -461,9 +461,16 @@ def test_integer_signals_and_masks_give_the_same_envelope_as_floats() -> None:
     valid[::7] = False
     as_float = fit_envelope(x, valid)
     assert fit_envelope(x.astype(np.int64), valid.astype(np.int64).tolist()) == as_float
-    assert working_mask(x.astype(np.int64), valid.astype(np.int64).tolist()).tolist() == (
-        working_mask(x, valid).tolist()
-    )
+
+
+def test_working_time_is_a_boolean_mask_whatever_the_mask_given() -> None:
+    x = _standing_with_hydraulics()
+    valid = np.random.default_rng(8).random(len(x)) > 0.1
+    expected = working_mask(x, valid)
+    assert expected.any() and not expected.all()
+    for mask in (valid.astype(np.int64).tolist(), valid.astype(np.float64)):
+        got = working_mask(x, mask)
+        assert got.dtype == np.bool_ and np.array_equal(got, expected)
 
 
 def test_invalid_and_non_finite_samples_are_left_out_of_the_fit() -> None:
@@ -572,20 +579,24 @@ def _reference_working(x: np.ndarray, valid: np.ndarray, d: WorkingDefinition, p
 )
 @pytest.mark.parametrize("period", [P, 0.05])
 def test_working_time_follows_the_documented_rule(definition, period) -> None:
+    x = _standing_with_hydraulics()
+    valid = np.random.default_rng(4).random(len(x)) > 0.1
+    x[~valid, BOOM] = 1e4  # what an invalid sample says never counts
+    got = working_mask(x, valid, definition=definition, period_s=period)
+    assert got.tolist() == _reference_working(x, valid, definition, period).tolist()
+
+
+def _standing_with_hydraulics(n: int = 400) -> np.ndarray:
+    """Mostly standing, now and then creeping; pressures still, with steps now and then."""
     rng = np.random.default_rng(3)
-    n = 400
     x = np.zeros((n, len(INPUT_SIGNALS)))
     x[:, SPEED] = np.where(np.arange(n) % 97 < 20, rng.uniform(-3.0, 3.0, n), 0.0)
     x[:, SPEED][50] = 0.5  # exactly the speed limit: moving
     x[:, SPEED][51] = -0.5
-    # pressures sit still, with steps now and then (bucket on a 200 bar offset: the spread
-    # is what counts, not the level)
+    # the bucket on a 200 bar offset: the spread is what counts, not the level
     x[:, BUCKET] = 200.0 + np.repeat(rng.choice([0.0, 4.0, 30.0], n // 25), 25)
     x[:, BOOM] = np.repeat(rng.choice([0.0, 2.0, 25.0, 60.0], n // 40), 40)
-    valid = rng.random(n) > 0.1
-    x[~valid, BOOM] = 1e4  # what an invalid sample says never counts
-    got = working_mask(x, valid, definition=definition, period_s=period)
-    assert got.tolist() == _reference_working(x, valid, definition, period).tolist()
+    return x
 
 
 def test_a_change_of_exactly_the_threshold_is_not_working_time() -> None:
@@ -692,12 +703,14 @@ def test_exactly_exit_s_clear_is_enough_within_a_nanosecond() -> None:
 
 
 def test_a_value_on_a_range_limit_is_inside() -> None:
-    guard = OodGuard(hand_envelope())
     edges = [
         sample(VehicleSpeed=25.0, BoomCylPressureDiff=-50.0),
         sample(VehicleSpeed=-20.0, BucketCylPressureDiff=-100.0),
+        sample(BucketCylPressureDiff=100.0),  # (and every level at most its limit)
     ]
-    assert not any(guard.step(k * P, edges[k % 2]).ood for k in range(100))
+    for edge in edges:
+        guard = OodGuard(hand_envelope())
+        assert not any(guard.step(k * P, edge).ood for k in range(100))
 
 
 def test_levels_flag_a_lasting_pressure_over_the_limit_not_a_short_spike() -> None:
@@ -844,3 +857,24 @@ def test_between_samples_the_peak_decays_with_the_level_time_constant() -> None:
     # evidence stops when the decayed peak is down to the limit, 60 s x ln(2.4) on, and
     # the guard leaves exit_s after that
     assert k * P == pytest.approx(60.0 * math.log(2.4) + 15.0, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    ("signal", "value"), [("DriveCircuitPressureDiff", -250.0), ("BoomCylPressureDiff", 0.8)]
+)
+def test_evidence_counts_from_the_very_first_sample(signal, value) -> None:
+    """The first sample (or the first after a restart) is its own level, whatever its sign
+    and size: here over the drive's limit (200 bar, negative) or a boom limit of 0.5 bar."""
+    d = copy.deepcopy(hand_envelope().raw)
+    d["levels"]["limit"]["BoomCylPressureDiff"] = 0.5
+    guard = OodGuard(InputEnvelope.from_dict(d))
+    states = [guard.step(k * P, sample(**{signal: value})) for k in range(7)]
+    assert [s.ood for s in states] == [False] * 5 + [True] * 2
+    assert states[5].check == "level" and states[5].signal == signal
+
+
+def test_the_level_of_a_small_steady_pressure_holds_between_samples() -> None:
+    x = recording()
+    x[:, BUCKET] = 0.75  # under 1 bar: still a magnitude, not decaying away
+    cfg = EnvelopeConfig(level_tau_s=0.5, level_quantile=0.5)
+    assert fit_envelope(x, config=cfg)["levels"]["training"]["BucketCylPressureDiff"] == 0.75
