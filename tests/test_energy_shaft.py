@@ -116,3 +116,56 @@ def test_live_account_follows_the_shaft_model() -> None:
     assert raised.cycle_energy_j > account.cycle_energy_j + 5e3  # the speed-up stored some
     assert raised.cycle_energy_j < offered
     assert raised.engine_speed_rpm > 1800.0
+
+
+def test_shaft_under_strategy_is_the_shaft_response_to_the_offered_power_and_the_request() -> None:
+    """The documented composition, built sample by sample: the drive offers
+    min(braking, limit) where RegenEnable is on (nothing elsewhere, nothing for braking <= 0),
+    and the engine's reference is EngineSpeedRequest stepped on every sample."""
+    from can_gateway.core.strategy import EngineSpeedRequest, OverrideMode
+
+    shaft = ShaftParams(inertia_kgm2=1.1, aux_power_w=4_000.0, max_speed_rpm=2500.0)
+    t = np.arange(0, 8, DT)
+    n = len(t)
+    rng = np.random.default_rng(11)
+    braking = rng.uniform(-5e3, 70e3, n)
+    braking[(t > 1.0) & (t < 1.3)] = 0.0  # on, but nothing to regenerate
+    regen = ((t > 0.5) & (t < 2.5)) | ((t > 3.0) & (t < 3.6)) | ((t > 5.0) & (t < 7.0))
+    regen[200:230:2] = True  # single-sample pulses, one sample apart
+    limit = np.where(t < 4.0, 25e3, 90e3)
+    demand = np.where(t > 2.0, 15e3, 2e3)
+
+    offered = np.where(regen, np.minimum(np.maximum(braking, 0.0), limit), 0.0)
+    request = EngineSpeedRequest(shaft)
+    reference = np.full(n, shaft.working_omega)
+    for i in range(n):
+        command = request.step(float(t[i]), bool(regen[i]), float(limit[i]) / 1000.0)
+        if command.mode == OverrideMode.SPEED_CONTROL:
+            reference[i] = command.speed_rpm * energy.RAD_PER_RPM
+    expected = shaft_response(t, demand, offered, reference, shaft)
+    got = shaft_under_strategy(t, demand, braking, regen, limit, shaft)
+    for name in ("omega", "fuel_power_w", "regen_power_w", "drag_power_w"):
+        assert np.allclose(getattr(got, name), getattr(expected, name), rtol=1e-12, atol=1e-9)
+    assert got.omega.max() > shaft.working_omega + 5.0  # the request did raise the speed
+
+    # without the speed request: the same offer at the working speed
+    plain = shaft_under_strategy(t, demand, braking, regen, limit, shaft, raise_speed=False)
+    expected = shaft_response(t, demand, offered, None, shaft)
+    assert np.allclose(plain.regen_power_w, expected.regen_power_w, rtol=1e-12, atol=1e-9)
+    # the limit defaults to the braking power itself
+    unlimited = shaft_under_strategy(t, demand, braking, regen, shaft=shaft, raise_speed=False)
+    offered = np.where(regen, np.maximum(braking, 0.0), 0.0)
+    expected = shaft_response(t, demand, offered, None, shaft)
+    assert np.allclose(unlimited.regen_power_w, expected.regen_power_w, rtol=1e-12, atol=1e-9)
+
+
+def test_shaft_under_strategy_reads_regen_given_as_numbers_as_on_off() -> None:
+    t = np.arange(0, 3, DT)
+    braking = np.full(len(t), 40e3)
+    regen = (t > 0.5) & (t < 2.0)
+    demand = np.zeros(len(t))
+    as_bool = shaft_under_strategy(t, demand, braking, regen)
+    for numbers in (regen.astype(np.float64), regen.astype(np.int64).tolist()):
+        got = shaft_under_strategy(t, demand, braking, numbers)
+        assert np.array_equal(got.omega, as_bool.omega)
+        assert np.array_equal(got.regen_power_w, as_bool.regen_power_w)

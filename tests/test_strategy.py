@@ -10,6 +10,7 @@ from can_gateway.core.contracts import FaultCode
 from can_gateway.core.signals import SAMPLE_PERIOD_S, Direction, Phase
 from can_gateway.core.strategy import (
     COMFORT_REASONS,
+    LOADED_MASS_KG,
     REGEN_CHAIN_EFFICIENCY,
     SAFETY_REASONS,
     PowerEstimator,
@@ -332,3 +333,162 @@ def test_the_energy_power_limit_is_core_energys_in_kw() -> None:
         assert energy_power_limit_kw(v, a) == expected
     assert energy_power_limit_kw(10.0, -1.0) > 0.0
     assert energy_power_limit_kw(10.0, -1.0, 5000.0) < energy_power_limit_kw(10.0, -1.0)
+
+
+# -- The documented limits at their boundaries, the toggle clock after a time fault, the
+# -- empty-bucket scaling at its threshold, and the engine speed request's own rules.
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"min_speed_kmh": 0.0},
+        {"decel_threshold_mps2": 0.0},
+        {"min_confidence": 0.0},
+        {"min_confidence": 1.0},
+        {"min_toggle_interval_s": 0.0},
+        {"min_work_phase_s": 0.0},
+        {"min_work_phase_s": 0.5},
+        {"min_speed_kmh": 0.5},
+        {"max_regen_power_kw": 0.0},
+        {"max_regen_power_kw": 0.5},
+        {"loaded_mass_kg": 0.5, "empty_mass_kg": 0.5},
+        {"chain_efficiency": 0.0},
+        {"chain_efficiency": 1.0},
+        {"empty_mass_kg": LOADED_MASS_KG},  # at most the loaded machine
+        {"empty_mass_kg": 0.5},
+    ],
+)
+def test_config_values_on_their_limits_are_accepted(kwargs: dict[str, float]) -> None:
+    config = StrategyConfig(**kwargs)
+    for name, value in kwargs.items():
+        assert getattr(config, name) == value
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"empty_mass_kg": 0.0}, "empty_mass_kg=0.0 is out of range"),
+        ({"empty_mass_kg": LOADED_MASS_KG + 1.0}, "empty_mass_kg=14001.0 is out of range"),
+        ({"loaded_mass_kg": 0.0}, "loaded_mass_kg=0.0 is out of range"),
+        ({"decel_threshold_mps2": -0.1}, "decel_threshold_mps2=-0.1 is out of range"),
+        ({"min_work_phase_s": -0.1}, "min_work_phase_s=-0.1 is out of range"),
+        ({"loaded_boom_dp_bar": math.nan}, "loaded_boom_dp_bar must be finite"),
+        ({"scope": "all"}, "scope='all' is not one of loaded_forward, travel_braking"),
+    ],
+)
+def test_a_config_value_off_its_limits_is_refused_saying_which(kwargs, message) -> None:
+    with pytest.raises(ValueError, match=f"^StrategyConfig: {message}$"):
+        StrategyConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("speed", "accel", "direction", "braking"),
+    [
+        (0.8, -1.0, FWD, True),  # |v| falls
+        (0.8, 1.0, FWD, False),
+        (-0.8, 1.0, REV, True),  # the bus speed is negative in reverse: |v| falls
+        (-0.8, -1.0, REV, False),
+    ],
+)
+def test_slow_braking_just_above_a_low_speed_limit_is_braking(
+    speed, accel, direction, braking
+) -> None:
+    """At 0.8 km/h, with the limit at 0.5 km/h: braking is |v| falling, either way."""
+    drive = Drive(RegenStrategy(StrategyConfig(min_speed_kmh=0.5)))
+    drive.steps(60, phase=L)
+    out = drive.steps(40, speed_kmh=speed, accel_mps2=accel, direction=direction)
+    expected = RegenReason.REGENERATING if braking else RegenReason.NOT_DECELERATING
+    assert (out[-1].enable, out[-1].reason) == (braking, expected)
+
+
+def test_a_boom_pressure_at_the_loaded_threshold_asks_for_the_loaded_machines_power() -> None:
+    cfg = StrategyConfig()  # travel_braking: the estimate scales with the mass when empty
+    loaded = settled_power(cfg, cfg.loaded_boom_dp_bar)
+    below = settled_power(cfg, cfg.loaded_boom_dp_bar - 0.1)
+    assert below == pytest.approx(loaded * cfg.empty_mass_kg / cfg.loaded_mass_kg, abs=1e-9)
+    assert loaded > below > 0.0
+
+
+def settled_power(cfg: StrategyConfig, boom: float) -> float:
+    """The power asked for, braking steadily after a loading with `boom` bar on the boom."""
+    drive = Drive(RegenStrategy(cfg))
+    drive.steps(60, phase=L)
+    cmd = drive.steps(40, boom_dp_bar=boom)[-1]
+    assert cmd.enable
+    return cmd.power_limit_kw
+
+
+def test_after_a_time_fault_the_toggle_interval_runs_from_the_first_good_sample() -> None:
+    cfg = StrategyConfig()
+    strategy = RegenStrategy(cfg)
+    sup = SupervisedPhase(t=0.0, phase=T, raw_phase=T, confidence=0.95, fault=None, changed=False)
+    braking = (10.0, -1.0, 150.0, int(FWD))
+    assert strategy.step(10.0, sup, *braking, True).enable
+    assert strategy.step(5.0, sup, *braking, True).reason == RegenReason.TIME_FAULT
+    assert strategy.enabled is False
+    # the first good sample (5.02) starts the interval; an off sample after it changes nothing
+    first = strategy.step(5.02, sup, *braking, True)
+    assert (first.enable, first.reason) == (False, RegenReason.HELD_OFF)
+    assert strategy.step(5.04, sup, *braking, False).reason == RegenReason.INPUTS_INVALID
+    held = strategy.step(5.5, sup, *braking, True)
+    assert (held.enable, held.reason) == (False, RegenReason.HELD_OFF)
+    on = strategy.step(5.52, sup, *braking, True)
+    assert (on.enable, on.reason) == (True, RegenReason.REGENERATING)
+
+
+def test_after_a_time_fault_the_new_clock_is_the_one_checked() -> None:
+    strategy = RegenStrategy(StrategyConfig())
+    sup = SupervisedPhase(t=0.0, phase=T, raw_phase=T, confidence=0.95, fault=None, changed=False)
+    braking = (10.0, -1.0, 150.0, int(FWD))
+    strategy.step(10.0, sup, *braking, True)
+    assert strategy.step(5.0, sup, *braking, True).reason == RegenReason.TIME_FAULT
+    # back again on the new clock: a fault too, not a fresh start
+    assert strategy.step(3.0, sup, *braking, True).reason == RegenReason.TIME_FAULT
+    assert strategy.step(3.02, sup, *braking, True).reason == RegenReason.HELD_OFF
+
+
+def test_a_toggle_exactly_one_interval_after_the_last_is_allowed() -> None:
+    cfg = StrategyConfig()  # 0.5 s
+    strategy = RegenStrategy(cfg)
+    sup = SupervisedPhase(t=0.0, phase=T, raw_phase=T, confidence=0.95, fault=None, changed=False)
+    assert strategy.step(1.0, sup, 10.0, -1.0, 150.0, int(FWD), True).enable  # on at 1.0
+    held = strategy.step(1.25, sup, 10.0, 0.0, 150.0, int(FWD), True)  # comfort off: held
+    assert (held.enable, held.reason) == (True, RegenReason.HELD_ON)
+    off = strategy.step(1.5, sup, 10.0, 0.0, 150.0, int(FWD), True)
+    assert (off.enable, off.reason) == (False, RegenReason.NOT_DECELERATING)
+
+
+def test_the_default_power_limit_is_the_shaft_estimate_for_the_configured_mass() -> None:
+    from can_gateway.core.strategy import shaft_power_limit_kw
+
+    cfg = StrategyConfig(loaded_mass_kg=20_000.0, empty_mass_kg=12_000.0)
+    power = settled_power(cfg, 150.0)  # braking at 10 km/h, -1 m/s^2, loaded
+    assert power == pytest.approx(shaft_power_limit_kw(10.0, -1.0, 20_000.0), rel=1e-12)
+    assert power > settled_power(StrategyConfig(), 150.0)
+
+
+def test_a_boom_pressure_at_the_threshold_is_a_loaded_bucket_in_the_first_scope() -> None:
+    d = after_loading()
+    cmd = d.steps(30, boom_dp_bar=FIRST.loaded_boom_dp_bar)[-1]
+    assert (cmd.enable, cmd.reason) == (True, RegenReason.REGENERATING)
+    d = after_loading()
+    cmd = d.steps(30, boom_dp_bar=FIRST.loaded_boom_dp_bar - 0.01)[-1]
+    assert (cmd.enable, cmd.reason) == (False, RegenReason.BUCKET_EMPTY)
+
+
+@pytest.mark.parametrize(("samples", "counts"), [(51, True), (50, False)])
+def test_a_work_phase_of_exactly_min_work_phase_s_counts(samples: int, counts: bool) -> None:
+    """Loading from t = 0 to t = 1.0 s (51 samples) lasted min_work_phase_s: it counts."""
+    strategy = RegenStrategy(FIRST)
+
+    def sup(phase: Phase, changed: bool) -> SupervisedPhase:
+        return SupervisedPhase(0.0, phase, phase, 0.95, None, changed)
+
+    for k in range(samples):
+        strategy.step(k * DT, sup(L, k == 0), 0.0, 0.0, 150.0, int(FWD), True)
+    k = samples
+    strategy.step(k * DT, sup(T, True), 10.0, -1.0, 150.0, int(FWD), True)
+    cmd = strategy.step((k + 1) * DT, sup(T, False), 10.0, -1.0, 150.0, int(FWD), True)
+    expected = RegenReason.REGENERATING if counts else RegenReason.NOT_AFTER_LOADING
+    assert (cmd.enable, cmd.reason) == (counts, expected)

@@ -88,6 +88,20 @@ def test_request_rises_with_the_surplus_within_the_range_and_is_off_without_rege
     assert request.step(9.04, True, math.nan) == OVERRIDE_OFF
 
 
+def test_the_request_integrates_gaps_up_to_max_step_and_uses_its_own_shaft() -> None:
+    """Each tick steps core.energy.requested_omega_step over the time since the last tick,
+    if that is at most MAX_STEP_S (0.5 s), with the request's shaft (here a lighter one)."""
+    shaft = energy.ShaftParams(inertia_kgm2=0.8, aux_power_w=3_000.0, max_speed_rpm=2600.0)
+    request = EngineSpeedRequest(shaft)
+    omega = shaft.working_omega
+    for t, dt in ((1.0, 0.0), (1.5, 0.5), (2.0001, 0.0), (2.0201, 2.0201 - 2.0001)):
+        omega = energy.requested_omega_step(omega, 40e3, dt, shaft)
+        got = request.step(t, True, 40.0)
+        assert got.mode == OverrideMode.SPEED_CONTROL
+        assert got.speed_rpm == pytest.approx(omega / energy.RAD_PER_RPM, rel=1e-12)
+    assert omega > shaft.working_omega  # it did integrate something
+
+
 # --------------------------------------------------------------------------- the pipeline
 
 
