@@ -192,6 +192,8 @@ def test_confidence_is_sent_in_half_percent_steps_within_0_to_100(
         (0.0, 0.0),
         (12.344, 12.34),  # 0.01 kW, the DBC's step
         (12.346, 12.35),
+        (0.0349, 0.03),  # the nearest step of the value asked, not of a value rounded finer
+        (12.3449, 12.34),
         (299.999, 300.0),
         (300.0, 300.0),
         (450.0, 300.0),  # clipped to the signal's range
@@ -402,3 +404,74 @@ def test_every_codec_refuses_an_unsendable_value_with_a_value_error() -> None:
         }
         with pytest.raises(ValueError, match="EngOverrideCtrlMode"):
             codec.encode("TSC1", tsc1, 0)
+
+
+def test_every_message_the_dbc_says_the_gateway_sends_is_sendable_from_its_address(
+    tmp_path,
+) -> None:
+    """A DBC with a third gateway message (GW_Status): sendable with the gateway's address,
+    not with the DBC's own source byte."""
+    text = default_dbc().read_text()
+    status = (
+        "BO_ 2365530496 GW_Status: 8 Gateway\n"
+        ' SG_ Alive : 0|8@1+ (1,0) [0|255] "" DriveECU\n'
+        ' SG_ Counter : 48|4@1+ (1,0) [0|15] "" DriveECU\n'
+        ' SG_ Checksum : 56|8@1+ (1,0) [0|255] "" DriveECU\n\n'
+    )
+    anchor = "BO_ 2348810368 TSC1"
+    dbc = tmp_path / "with_status.dbc"
+    dbc.write_text(text.replace(anchor, status + anchor, 1))
+    codec = Codec(dbc)
+    assert "GW_Status" in codec.gateway_messages()
+    settings = Settings.model_validate({"gateway": {"source_address": 0x42}})
+    encoder = CommandEncoder(codec, settings, Counters(), [])
+    status_id = codec.frame_id("GW_Status", 0x42)
+    assert encoder.may_send(status_id)
+    assert not encoder.may_send(codec.frame_id("GW_Status"))  # the DBC's own 0x80
+    tsc1 = encoder.engine_command_id
+    assert tsc1 is not None
+    assert encoder.allowed_tx_ids == {encoder.command_id, status_id, tsc1}
+
+
+@pytest.mark.parametrize("codec_kind", ["plain", "fast"])
+def test_tsc1_is_protected_over_the_identifier_it_is_sent_with(codec_kind) -> None:
+    """The J1939-71 checksum covers the id: from address 0x42 to the engine at 0x03."""
+    settings = Settings.model_validate(
+        {"gateway": {"source_address": 0x42}, "engine": {"address": 0x03}}
+    )
+    encoder, _, _ = make(codec_kind, settings)
+    for request in (OVERRIDE_OFF, EngineRequest(OverrideMode.SPEED_CONTROL, 2100.0)):
+        frame = encoder.engine_request(1.0, request)
+        assert frame is not None and frame[0] == encoder.engine_command_id
+        assert e2e.j1939_71_ok(*frame)
+
+
+class CountingCodec:
+    """The pipeline's codec, counting what it is asked to encode."""
+
+    def __init__(self) -> None:
+        self.inner = FastCodec(Codec())
+        self.encoded = 0
+
+    def encode(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        self.encoded += 1
+        return self.inner.encode(*args, **kwargs)
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self.inner, name)
+
+
+def test_a_value_set_sent_before_is_not_encoded_again() -> None:
+    """Commands repeat a handful of value sets: the frame of a value set and counter is
+    encoded once, then sent from the cache (and still counted as sent)."""
+    codec = CountingCodec()
+    counters = Counters()
+    encoder = CommandEncoder(codec, Settings(), counters, [])  # type: ignore[arg-type]
+    for _ in range(3):
+        for _ in range(16):
+            command(encoder, phase=Phase.TRAVEL, confidence=0.9)
+            encoder.engine_request(1.0, OVERRIDE_OFF)
+    assert codec.encoded == 16 + 8  # one per counter value of each message
+    assert counters.frames_out == 3 * 32
+    encoder.safe_command(2.0)
+    assert codec.encoded == 16 + 8 + 1  # a new value set
