@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import pytest
 
@@ -733,6 +733,310 @@ def test_a_recovering_sample_names_no_stale_message() -> None:
     for _ in range(4):
         sample = feeder.cycle()
     assert not sample.valid and sample.fault is FaultCode.STARTING and sample.stale == ()
+
+
+# -- The E2E receiver against a plain model of its documented rules, the boundaries to the
+# -- nanosecond of slack, the array reader's steady path against on_frame, odd inputs.
+
+from collections import deque  # noqa: E402
+from enum import Enum  # noqa: E402
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+class ModelReceiver:
+    """AUTOSAR-style receiver as the module docs say it, written plainly: the counter check,
+    a window of the last `window_size` check results, and the state table."""
+
+    def __init__(self, cfg: MonitorConfig) -> None:
+        self.cfg = cfg
+        self.window: deque[bool] = deque(maxlen=cfg.window_size)
+        self.state = E2EState.NO_DATA
+        self.last_counter: int | None = None
+        self.good = self.bad = 0
+
+    def frame(self, kind: str, counter: int) -> CheckStatus:
+        if kind == "crc":
+            check = CheckStatus.ERROR
+        elif self.last_counter is None:
+            check = CheckStatus.OK
+        else:
+            delta = (counter - self.last_counter) % 16
+            check = (
+                CheckStatus.OK
+                if delta == 1
+                else CheckStatus.REPEATED
+                if delta == 0
+                else CheckStatus.OK_SOME_LOST
+                if delta <= self.cfg.max_delta_counter
+                else CheckStatus.WRONG_SEQUENCE
+            )
+        if kind != "crc":
+            self.last_counter = counter
+        good = check in (CheckStatus.OK, CheckStatus.OK_SOME_LOST)
+        self.good += good
+        self.bad += not good
+        if self.state is E2EState.NO_DATA:
+            if check is CheckStatus.ERROR:
+                return check  # a corrupt frame says nothing about the sender
+            self.state = E2EState.INIT
+        self.window.append(good)
+        ok = sum(self.window)
+        errors = len(self.window) - ok
+        if errors > self.cfg.max_error_cycles:
+            self.state = {E2EState.INIT: E2EState.INVALID, E2EState.VALID: E2EState.INVALID}.get(
+                self.state, self.state
+            )
+        elif ok >= self.cfg.min_ok_cycles:
+            self.state = {E2EState.INIT: E2EState.VALID, E2EState.INVALID: E2EState.VALID}.get(
+                self.state, self.state
+            )
+        return check
+
+
+frame_kinds = st.lists(
+    st.tuples(
+        st.sampled_from(["next"] * 8 + ["crc", "crc", "same", "skip1", "skip2", "jump"]),
+        st.booleans(),  # try the array reader's steady path first
+    ),
+    min_size=1,
+    max_size=80,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    frame_kinds,
+    st.sampled_from(
+        [
+            MonitorConfig(),
+            MonitorConfig(window_size=4, min_ok_cycles=2, max_error_cycles=1),
+            MonitorConfig(window_size=6, min_ok_cycles=6, max_error_cycles=0, max_delta_counter=2),
+        ]
+    ),
+)
+def test_the_e2e_receiver_follows_its_documented_rules(frames, cfg) -> None:
+    spec = MessageSpec({"s": SignalLimits(-10.0, 10.0)}, cycle_s=0.25)
+    monitor = InputMonitor({"M": spec}, MonitorConfig(**{**_fields(cfg), "timeout_cycles": 8}))
+    model = ModelReceiver(cfg)
+    counter = 0
+    for k, (kind, steady) in enumerate(frames):
+        t = 1.0 + 0.25 * k
+        step = {"next": 1, "same": 0, "skip1": 2, "skip2": 3, "jump": 7, "crc": 0}[kind]
+        counter = (counter + step) % 16
+        expected = model.frame(kind, counter)
+        taken = False
+        if steady and kind == "next" and model.state is E2EState.VALID:
+            taken = monitor.accept_steady(
+                t, "M", counter, {"s": 1.0}, monitor.status("M").last_valid_t or -1.0
+            )
+        if not taken:
+            result = (
+                FakeRejected("bad_crc", "M")
+                if kind == "crc"
+                else FakeDecoded("M", {"s": 1.0}, counter)
+            )
+            monitor.on_frame(t, "M", result)
+        status = monitor.status("M")
+        assert status.state is model.state, (k, kind)
+        assert status.last_check is expected
+        assert (status.good_checks, status.bad_checks) == (model.good, model.bad)
+        counts = monitor.counters()
+        assert counts["frames"] == k + 1
+        assert counts["frames"] == sum(v for key, v in counts.items() if key.startswith("verdict."))
+        sample = monitor.sample(t)
+        usable = model.state is E2EState.VALID and kind != "crc" and expected in GOOD
+        assert sample.valid == (usable and sample.valid), k  # never valid unless usable
+        if not usable:
+            assert not sample.valid
+
+
+GOOD = (CheckStatus.OK, CheckStatus.OK_SOME_LOST)
+
+
+def _fields(cfg: MonitorConfig) -> dict:
+    return {name: getattr(cfg, name) for name in cfg.__dataclass_fields__}
+
+
+def test_a_good_frame_in_the_invalid_state_is_not_enough() -> None:
+    """INVALID (too many errors), then one intact frame, with no bad frame since the last
+    sample: still not usable until the window has enough good checks again."""
+    m = _exact_monitor(min_ok_cycles=3, timeout_cycles=8)
+    for k in range(8):
+        m.on_frame(1.0 + 0.25 * k, "M", FakeDecoded("M", {"s": 1.0}, k))
+    t = 3.0
+    for _ in range(3):
+        m.on_frame(t, "M", FakeRejected("bad_crc", "M"))
+        t += 0.25
+    assert m.status("M").state is E2EState.INVALID
+    m.sample(t)  # the bad frames are behind this sample
+    m.on_frame(t, "M", FakeDecoded("M", {"s": 1.0}, 8))
+    status = m.status("M")
+    assert status.state is E2EState.INVALID and status.last_good
+    sample = m.sample(t)
+    assert not sample.valid and sample.fault is FaultCode.INPUT_INVALID
+
+
+def test_a_message_with_its_own_timeout_uses_it() -> None:
+    specs = default_message_specs()
+    own = {HYD: replace(specs[HYD], timeout_s=0.5), DRV: specs[DRV]}
+    m = InputMonitor(own, MonitorConfig(min_ok_cycles=1, recovery_samples=1))
+    m.on_frame(0.0, HYD, FakeDecoded(HYD, HYD_VALUES, 0))
+    for k in range(1, 21):  # WL_Drive every 20 ms, WL_Hydraulics silent for 0.4 s
+        m.on_frame(0.02 * k, DRV, FakeDecoded(DRV, DRV_VALUES, k % 16))
+    sample = m.sample(0.4)
+    assert sample.valid and sample.stale == ()
+
+
+def test_ages_of_exactly_the_timeout_are_in_time_to_the_nanosecond() -> None:
+    """The timeout has 1 ns of slack against float rounding: an age of exactly timeout + 1 ns
+    is in time, for a sample, for the next frame and for the array reader's path."""
+    timeout = 0.5
+    slack = timeout + 1e-9  # what the monitor compares with
+    m = _exact_monitor(timeout_s=timeout)
+    m.on_frame(0.0, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    sample = m.sample(slack)
+    assert sample.valid and sample.stale == ()
+    assert m.counters().get("event.M.timeout") is None
+    # the next frame exactly that late is compared with the counter before (not a restart)
+    assert m.on_frame(slack, "M", FakeDecoded("M", {"s": 1.0}, 5)).check is (
+        CheckStatus.WRONG_SEQUENCE
+    )
+    late = _exact_monitor(timeout_s=timeout)
+    late.on_frame(0.0, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    assert not late.sample(timeout + 2e-9).valid
+    assert late.sample(timeout + 2e-9).stale == ("M",)
+    # the steady path takes a frame exactly that late, as on_frame does
+    steady = _exact_monitor(timeout_s=timeout, window_size=3)
+    for k in range(3):
+        steady.on_frame(0.25 * k - 0.5, "M", FakeDecoded("M", {"s": 1.0}, k))
+    assert steady.accept_steady(slack, "M", 3, {"s": 1.0}, 0.0)
+
+
+def test_a_sample_within_a_nanosecond_before_the_latest_frame_is_not_named_stale() -> None:
+    """Before the latest frame the sample is invalid (clock trouble); within 1 ns of it
+    (float rounding) the message is still not named stale, further back it is."""
+    m = _exact_monitor(timeout_s=0.5)
+    m.on_frame(1e-9, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    sample = m.sample(0.0)
+    assert not sample.valid and sample.fault is FaultCode.INPUT_INVALID
+    assert sample.stale == ()
+    earlier = m.sample(-1e-6)
+    assert not earlier.valid and earlier.stale == ("M",)
+    assert earlier.fault is FaultCode.INPUT_INVALID
+
+
+def test_a_sample_half_a_second_before_the_latest_frame_names_it_stale() -> None:
+    m = _exact_monitor(timeout_s=0.5)
+    m.on_frame(2.0, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    sample = m.sample(1.5)
+    assert not sample.valid and sample.stale == ("M",) and sample.fault is FaultCode.INPUT_INVALID
+
+
+def test_the_steady_path_is_on_frame_for_steady_frames() -> None:
+    """Frames 1 s apart (timeout 2 s: no timeout, and exactly the forward-jump limit: no
+    jump): the array reader's path takes each one, and leaves the monitor as on_frame does."""
+    cfg = {"timeout_s": 2.0, "window_size": 4}
+    fast, slow = _exact_monitor(**cfg), _exact_monitor(**cfg)
+    for k in range(4):
+        for m in (fast, slow):
+            m.on_frame(float(k), "M", FakeDecoded("M", {"s": 1.0}, k))
+    for k in range(4, 12):
+        assert fast.accept_steady(float(k), "M", k % 16, {"s": 1.0}, float(k - 1))
+        slow.on_frame(float(k), "M", FakeDecoded("M", {"s": 1.0}, k % 16))
+        assert fast.status("M") == slow.status("M")
+        assert fast.sample(float(k)) == slow.sample(float(k))
+    assert fast.counters() == slow.counters()
+
+
+def test_the_steady_path_books_ok_when_no_frame_before_was_an_ok() -> None:
+    """The first frame's values implausible (its counter check is OK, its verdict not),
+    then only frames that lost some: the steady path's frame is the first 'ok' verdict."""
+    m = _exact_monitor(timeout_s=2.0, window_size=3)
+    assert m.on_frame(0.0, "M", FakeDecoded("M", {"s": 50.0}, 0)).reason == "out_of_range"
+    assert m.on_frame(0.25, "M", FakeDecoded("M", {"s": 1.0}, 2)).reason == "ok_some_lost"
+    assert m.on_frame(0.5, "M", FakeDecoded("M", {"s": 1.0}, 4)).reason == "ok_some_lost"
+    assert "verdict.ok" not in m.counters() and m.status("M").state is E2EState.VALID
+    assert m.accept_steady(0.75, "M", 5, {"s": 1.0}, 0.5)
+    counts = m.counters()
+    assert counts["verdict.ok"] == 1 and counts["frames"] == 4
+    assert counts["frames"] == sum(v for key, v in counts.items() if key.startswith("verdict."))
+
+
+@pytest.mark.parametrize("steady", [False, True])
+def test_errors_are_counted_exactly_over_the_window(steady: bool) -> None:
+    """A bad check leaving the full window while good ones replace good ones (on_frame or
+    the array reader's path): the errors in the window are counted exactly, so two new
+    ones are still within max_error_cycles (2) and three are not."""
+    cfg = MonitorConfig(min_ok_cycles=3, recovery_samples=1, timeout_cycles=8)
+    m = InputMonitor({"M": MessageSpec({"s": SignalLimits(-10.0, 10.0)}, cycle_s=0.25)}, cfg)
+    model = ModelReceiver(cfg)
+    t, counter = 0.0, 0
+    script = ["next"] * 8 + ["crc"] + ["next"] * 7 + ["next"] * 9 + ["crc", "crc", "next", "crc"]
+    for kind in script:
+        t += 0.25
+        if kind == "next":
+            counter = (counter + 1) % 16
+        model.frame(kind, counter)
+        previous = m.status("M").last_valid_t
+        taken = (
+            steady
+            and kind == "next"
+            and previous is not None
+            and m.accept_steady(t, "M", counter, {"s": 1.0}, previous)
+        )
+        if not taken:
+            frame = (
+                FakeRejected("bad_crc", "M")
+                if kind == "crc"
+                else FakeDecoded("M", {"s": 1.0}, counter)
+            )
+            m.on_frame(t, "M", frame)
+        assert m.status("M").state is model.state
+    assert model.state is E2EState.INVALID  # the script's last error is the third
+
+
+def test_a_malformed_first_frame_does_not_start_the_message_and_is_booked_under_it() -> None:
+    m = _exact_monitor(max_error_cycles=0)
+    verdict = m.on_frame(0.0, "M", FakeDecoded("M", {"s": 1.0}, 99))  # counter out of range
+    assert verdict.reason == "malformed" and verdict.check is CheckStatus.ERROR
+    status = m.status("M")
+    assert status.state is E2EState.NO_DATA and status.last_check is CheckStatus.ERROR
+    m.on_frame(0.25, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    m.on_frame(0.5, "M", FakeDecoded("M", {"s": 1.0}, -3))  # malformed: INVALID at once
+    assert m.status("M").state is E2EState.INVALID
+    assert m.counters()["event.M.invalid"] == 1
+
+
+class MixedReason(str, Enum):  # noqa: UP042  (a str enum whose str() is not its value)
+    BAD_CRC = "bad_crc"
+
+
+def test_a_str_mixin_enum_reason_is_booked_by_its_value() -> None:
+    m = _exact_monitor()
+    m.on_frame(0.0, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    verdict = m.on_frame(0.25, "M", FakeRejected(MixedReason.BAD_CRC, "M"))  # type: ignore[arg-type]
+    assert verdict.reason == "bad_crc" and verdict.check is CheckStatus.ERROR
+    assert m.counters()["verdict.bad_crc"] == 1
+
+
+def test_a_result_without_a_message_or_with_an_odd_name_is_unmonitored_not_a_crash() -> None:
+    m = _exact_monitor()
+    assert m.on_frame(0.0, None, object()).reason == "unmonitored_message"  # type: ignore[arg-type]
+    odd = FakeDecoded(["M"], {"s": 1.0}, 0)  # type: ignore[arg-type]
+    assert m.on_frame(0.0, None, odd).reason == "unmonitored_message"
+    assert not m.on_frame(0.0, None, FakeRejected("bad_crc", ["M"])).accepted  # type: ignore[arg-type]
+    assert m.counters()["frames"] == 3
+
+
+def test_with_a_tolerance_an_older_frame_does_not_move_the_newest_time_back() -> None:
+    m = _exact_monitor(backwards_tolerance_s=0.125, timeout_s=2.0)
+    m.on_frame(1.0, "M", FakeDecoded("M", {"s": 1.0}, 0))
+    m.on_frame(0.875, "M", FakeDecoded("M", {"s": 1.0}, 1))  # older, within the tolerance
+    # 1.0 s after the newest frame (1.0): no forward jump, though 1.125 s after the older
+    m.on_frame(2.0, "M", FakeDecoded("M", {"s": 1.0}, 2))
+    assert m.counters().get("event.time_jump_forward") is None
 
 
 def test_a_rejected_frame_naming_its_message_oddly_is_booked_not_a_crash() -> None:
