@@ -183,13 +183,25 @@ def test_forgetting_counts_whole_samples(seconds: float, samples: int) -> None:
     assert SupervisorConfig(forget_after_s=seconds).forget_after_samples == samples
 
 
+# A table with every transition the exits can have (loading <-> unloading allowed, a large
+# out-of-order share): no entry the smoother reads is 0 but the four the docs rule out.
+DENSE = {
+    "allowed_transitions": Y_CYCLE_TRANSITIONS | {(L, U), (U, L)},
+    "out_of_order_share": 0.3,
+    "redig_share": 0.4,
+    "mean_travel_s": 1.0,
+    "travel_self_loop_scale": 1.0,
+    "work_self_loop_scale": 1.0,
+}
+
+
 @settings(max_examples=40, deadline=None)
-@given(probability_rows, st.integers(1, 6))
-def test_the_smoothed_decision_is_filter_times_backward_message(rows, lag) -> None:
+@given(probability_rows, st.integers(1, 6), st.sampled_from([{}, DENSE]))
+def test_the_smoothed_decision_is_filter_times_backward_message(rows, lag, table) -> None:
     """The decision about sample k, made when sample k + lag arrives: the filtered belief at
     k times the backward message of samples k+1..k+lag; its confidence is the smoothed
     belief of the phase decided."""
-    cfg = SupervisorConfig(lag_samples=lag, min_confidence=0.0, hold_low_confidence_s=10.0)
+    cfg = SupervisorConfig(lag_samples=lag, min_confidence=0.0, hold_low_confidence_s=10.0, **table)
     rows = [[float(v) / sum(r) for v in r] for r in rows] + [[0.9, 0.05, 0.05]] * lag
     sup = PhaseSupervisor(cfg)
     a = reference_matrix(cfg)
@@ -211,3 +223,18 @@ def test_the_smoothed_decision_is_filter_times_backward_message(rows, lag) -> No
         assert decision.confidence == pytest.approx(by_phase[decision.phase], rel=1e-9)
         assert by_phase[decision.phase] >= max(by_phase[ph] for ph in allowed) - 1e-12
         last = decision.phase
+
+
+def test_decide_sequence_takes_one_validity_per_sample_and_refuses_unequal_lengths() -> None:
+    for lag in (0, 2):
+        sup = PhaseSupervisor(SupervisorConfig(lag_samples=lag, recovery_samples=1))
+        n = 40
+        t = [k * DT for k in range(n)]
+        rows = [[0.9, 0.05, 0.05]] * n
+        valid = [not (20 <= k < 23) for k in range(n)]
+        out = sup.decide_sequence(t, rows, valid)
+        assert len(out) == n and [d.t for d in out] == pytest.approx(t)
+        assert all(out[k].phase == X for k in range(20, 23))
+        assert out[30].phase == T and out[10].phase == T
+        with pytest.raises(ValueError):
+            PhaseSupervisor(SupervisorConfig(lag_samples=lag)).decide_sequence(t, rows[:-1])
