@@ -238,3 +238,100 @@ def test_decide_sequence_takes_one_validity_per_sample_and_refuses_unequal_lengt
         assert out[30].phase == T and out[10].phase == T
         with pytest.raises(ValueError):
             PhaseSupervisor(SupervisorConfig(lag_samples=lag)).decide_sequence(t, rows[:-1])
+
+
+# A table that treats every phase alike: every mean duration 1 s, each exit split evenly,
+# every switch allowed. A model output that says nothing (flat) then leaves the three
+# phases exactly tied.
+ALL_SWITCHES = frozenset({(T, L), (L, T), (T, U), (U, T), (L, U), (U, L)})
+SYMMETRIC = {
+    "mean_travel_s": 1.0,
+    "mean_loading_s": 1.0,
+    "mean_unloading_s": 1.0,
+    "redig_share": 0.5,
+    "out_of_order_share": 0.5,
+    "allowed_transitions": ALL_SWITCHES,
+    "travel_self_loop_scale": 1.0,
+    "work_self_loop_scale": 1.0,
+    "lag_samples": 0,
+}
+FLAT = [1 / 3, 1 / 3, 1 / 3]
+
+
+def test_a_tie_goes_to_the_first_phase_in_order() -> None:
+    sup = PhaseSupervisor(SupervisorConfig(**SYMMETRIC, min_confidence=0.3))
+    out = sup.step(0.0, FLAT, True)
+    assert sup.phase_belief()[0] == sup.phase_belief()[1] == sup.phase_belief()[2]
+    assert (out.phase, out.fault) == (T, None)  # nothing known yet: travel, first in order
+
+
+def test_a_belief_of_exactly_min_confidence_is_confident() -> None:
+    sup = PhaseSupervisor(SupervisorConfig(**SYMMETRIC, min_confidence=1 / 3))
+    out = sup.step(0.0, FLAT, True)
+    assert sup.phase_belief()[0] == 1 / 3
+    assert (out.phase, out.fault, out.confidence) == (T, None, 1 / 3)
+
+
+def test_a_confident_phase_the_grammar_forbids_is_reached_through_the_allowed_one() -> None:
+    """Any grammar: here a one-way cycle travel -> loading -> unloading -> travel. After
+    loading and a fault, a confident travel is output as unloading first (flagged)."""
+    cycle = frozenset({(T, L), (L, U), (U, T)})
+    cfg = SupervisorConfig(lag_samples=0, allowed_transitions=cycle, recovery_samples=1)
+    sup = PhaseSupervisor(cfg)
+    t = 0.0
+    for _ in range(100):
+        t += DT
+        sup.step(t, [0.05, 0.9, 0.05], True)
+    assert sup.phase == L
+    t += DT
+    assert sup.step(t, None, False).phase == X  # a fault: UNKNOWN, loading remembered
+    out = [sup.step(t + k * DT, [0.9, 0.05, 0.05], True) for k in range(1, 4)]
+    assert out[0].phase == U and out[0].fault is FaultCode.LOW_CONFIDENCE
+    assert sup.last_known_phase in (U, T)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"mean_loading_s": 0.01}, r"mean_loading_s must be >= one sample \(0\.02 s\)"),
+        ({"mean_travel_s": 0.0}, r"mean_travel_s must be >= one sample \(0\.02 s\)"),
+        ({"redig_share": 1.5}, r"redig_share must be in \[0, 1\]"),
+        ({"out_of_order_share": -0.1}, r"out_of_order_share must be in \[0, 1\]"),
+        ({"class_prior": (0.5, 0.5)}, "class_prior must be three positive numbers"),
+        ({"evidence_weight": 1.5}, r"evidence_weight must be in \(0, 1\]"),
+        ({"min_confidence": -0.1}, r"min_confidence must be in \[0, 1\]"),
+        ({"work_self_loop_scale": 0.0}, r"work_self_loop_scale must be in \(0, 1\]"),
+        ({"recovery_samples": 0}, "recovery_samples must be an integer >= 1"),
+        ({"lag_samples": 51}, r"lag_samples must be an integer in \[0, 50\]"),
+        ({"hold_low_confidence_s": -1.0}, "hold_low_confidence_s must be >= 0"),
+        ({"forget_after_s": -1.0}, "forget_after_s must be >= 0"),
+        ({"probability_sum_tolerance": -1.0}, "probability_sum_tolerance must be >= 0"),
+    ],
+)
+def test_a_bad_setting_is_refused_naming_it_and_its_range(kwargs, message) -> None:
+    with pytest.raises(ValueError, match=f"^SupervisorConfig: {message}$"):
+        SupervisorConfig(**kwargs)
+
+
+@pytest.mark.parametrize("table", [{}, DENSE])
+def test_a_long_fault_keeps_the_belief_normalised_until_it_is_forgotten(table) -> None:
+    """Up to forget_after_s (10 s, 500 samples) without evidence the belief only moves
+    through the table, and stays a distribution all that time."""
+    cfg = SupervisorConfig(lag_samples=0, **table)
+    sup = PhaseSupervisor(cfg)
+    a = reference_matrix(cfg)
+    belief = reference_initial(cfg)
+    t = 0.0
+    for _ in range(50):
+        sup.step(t, [0.1, 0.8, 0.1], True)
+        belief = normalised((belief @ a) * reference_evidence(cfg, [0.1, 0.8, 0.1]))
+        t += DT
+    for k in range(1, cfg.forget_after_samples):
+        sup.step(t, None, False)
+        belief = normalised(belief @ a)
+        t += DT
+        assert abs(sum(sup.belief) - 1.0) < 1e-12, k
+    assert np.allclose(sup.belief, belief, rtol=1e-9)
+    assert sup.last_known_phase == L
+    sup.step(t, None, False)
+    assert np.allclose(sup.belief, reference_initial(cfg)) and sup.last_known_phase == X
