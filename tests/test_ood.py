@@ -515,12 +515,16 @@ def test_working_time_of_the_fit_is_working_mask_with_the_same_mask_definition_a
 
 
 def test_the_sidecar_says_what_its_keys_are() -> None:
+    """The stored envelope explains itself to whoever opens the sidecar: these words are
+    part of its format, as the shipped models/*.onnx.json carry them, like the keys."""
     raw = fit_envelope(recording(), config=EnvelopeConfig(level_quantile=0.99))
-    assert "out_of_distribution" in raw["description"] and "ood.py" in raw["description"]
-    assert "decaying peak" in raw["levels"]["statistic"]
-    assert "low-passed" in raw["levels"]["statistic"]
+    assert raw["description"] == (
+        "inputs outside this envelope give fault out_of_distribution"
+        " (can_gateway/core/ood.py explains every key)"
+    )
+    assert raw["levels"]["statistic"] == "decaying peak of |low-passed pressure|"
     assert raw["levels"]["quantile"] == 0.99
-    assert "working time" in raw["reference"]["over"]
+    assert raw["reference"]["over"] == "working time"
 
 
 def test_at_least_1000_valid_and_1000_working_samples_are_enough() -> None:
