@@ -335,3 +335,30 @@ def test_a_long_fault_keeps_the_belief_normalised_until_it_is_forgotten(table) -
     assert sup.last_known_phase == L
     sup.step(t, None, False)
     assert np.allclose(sup.belief, reference_initial(cfg)) and sup.last_known_phase == X
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"lag_samples": 50},  # MAX_LAG_SAMPLES, 1 s
+        {"lag_samples": 0},
+        {"mean_loading_s": DT, "mean_unloading_s": DT, "mean_travel_s": DT},
+        {"redig_share": 0.0, "out_of_order_share": 1.0},
+        {"evidence_weight": 1.0, "min_confidence": 0.0},
+        {"min_confidence": 1.0, "travel_self_loop_scale": 1.0, "work_self_loop_scale": 1.0},
+        {"hold_low_confidence_s": 0.0, "forget_after_s": 0.0, "probability_sum_tolerance": 0.0},
+        {"recovery_samples": 1},
+    ],
+)
+def test_settings_on_their_limits_are_accepted(kwargs) -> None:
+    cfg = SupervisorConfig(**kwargs)
+    assert all(getattr(cfg, k) == v for k, v in kwargs.items())
+
+
+def test_a_transition_that_is_not_a_pair_of_known_phases_is_named() -> None:
+    with pytest.raises(
+        ValueError,
+        match=r"^SupervisorConfig: allowed_transitions: \(<Phase.TRAVEL: 0>, <Phase.UNKNOWN: 3>\)"
+        r" is not a pair of two different known phases$",
+    ):
+        SupervisorConfig(allowed_transitions=frozenset({(T, X)}))
