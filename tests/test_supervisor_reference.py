@@ -362,3 +362,56 @@ def test_a_transition_that_is_not_a_pair_of_known_phases_is_named() -> None:
         r" is not a pair of two different known phases$",
     ):
         SupervisorConfig(allowed_transitions=frozenset({(T, X)}))
+
+
+def test_with_a_lag_a_repeated_timestamp_is_no_fault() -> None:
+    sup = PhaseSupervisor(SupervisorConfig(lag_samples=2))
+    out = [sup.step(round(k // 2 * DT, 6), [0.9, 0.05, 0.05], True) for k in range(40)]
+    assert all(d.phase == T and d.fault is None for d in out[5:])
+
+
+def test_with_a_lag_an_unknown_fault_code_for_invalid_inputs_is_input_invalid() -> None:
+    sup = PhaseSupervisor(SupervisorConfig(lag_samples=2))
+    for k in range(20):
+        sup.step(k * DT, [0.9, 0.05, 0.05], True)
+    out = sup.step(20 * DT, [0.9, 0.05, 0.05], False, FaultCode.LOW_CONFIDENCE)
+    assert (out.phase, out.fault) == (X, FaultCode.INPUT_INVALID)
+
+
+@pytest.mark.parametrize(
+    ("p", "ok"),
+    [
+        ([0.5, 0, 0.5], False),  # an int among floats: not the model's row
+        (np.array([[0.8, 0.1, 0.1]]), True),  # one row of shape (1, 3)
+        ([-0.5, 0.75, 0.75], True),  # tolerance 0.5: exactly -tol
+        ([1.5, -0.25, -0.25], True),  # exactly 1 + tol
+        ([1.6, -0.3, -0.3], False),  # above 1 + tol, though the sum is 1
+        ([0.5, 0.5, 0.5], True),  # the sum off by exactly tol
+        ([0.5, 0.5, 0.5001], False),
+    ],
+)
+def test_probabilities_are_checked_against_their_tolerance(p, ok: bool) -> None:
+    sup = PhaseSupervisor(SupervisorConfig(lag_samples=0, probability_sum_tolerance=0.5))
+    out = sup.step(0.0, p, True)
+    assert (out.fault is not FaultCode.MODEL_FAULT) == ok
+
+
+def test_after_a_reset_a_fault_from_the_start_forgets_after_forget_after_s() -> None:
+    cfg = SupervisorConfig(lag_samples=0, forget_after_s=0.2)
+    sup = PhaseSupervisor(cfg)
+    sup.step(0.0, [0.1, 0.8, 0.1], True)
+    sup.reset()
+    a = reference_matrix(cfg)
+    belief = reference_initial(cfg)
+    sup.step(0.0, None, False)  # the first, while starting: the belief stays the prior
+    assert np.allclose(sup.belief, belief)
+    for k in range(1, cfg.forget_after_samples):
+        sup.step(k * DT, None, False)
+        belief = normalised(belief @ a)
+        assert np.allclose(sup.belief, belief, rtol=1e-12), k
+
+
+def test_a_timestamp_that_is_not_a_number_is_a_fault_not_a_crash_with_a_lag() -> None:
+    sup = PhaseSupervisor(SupervisorConfig(lag_samples=2))
+    out = sup.step(None, [0.9, 0.05, 0.05], True)  # type: ignore[arg-type]
+    assert out.phase == X and out.fault is FaultCode.INPUT_INVALID
