@@ -415,3 +415,22 @@ def test_a_timestamp_that_is_not_a_number_is_a_fault_not_a_crash_with_a_lag() ->
     sup = PhaseSupervisor(SupervisorConfig(lag_samples=2))
     out = sup.step(None, [0.9, 0.05, 0.05], True)  # type: ignore[arg-type]
     assert out.phase == X and out.fault is FaultCode.INPUT_INVALID
+
+
+def test_the_hold_restarts_when_the_belief_came_back_in_between() -> None:
+    """Unsure for 0.6 s, confident again, then unsure again: the phase is held (flagged
+    LOW_CONFIDENCE) for the whole hold_low_confidence_s of the second stretch, not for
+    what was left of the first."""
+    cfg = SupervisorConfig(lag_samples=0)
+    sup = PhaseSupervisor(cfg)
+    sure, unsure = [0.05, 0.9, 0.05], [0.15, 0.45, 0.4]
+    stretches = [(sure, 100), (unsure, 30), (sure, 50), (unsure, 120)]
+    rows = [p for p, n in stretches for _ in range(n)]
+    out = [sup.step(k / 50, p, True) for k, p in enumerate(rows)]  # exact: k / 50 s
+    first, second = out[100:130], out[180:]
+    assert any(d.fault is FaultCode.LOW_CONFIDENCE and d.phase == L for d in first)
+    assert out[179].phase == L and out[179].fault is None  # confident again
+    held = [d for d in second if d.phase == L and d.fault is FaultCode.LOW_CONFIDENCE]
+    # held for less than hold_low_confidence_s from its own start: 50 samples of 20 ms
+    assert len(held) == round(cfg.hold_low_confidence_s / DT)
+    assert second[-1].phase == X  # and then it is let go
