@@ -377,8 +377,8 @@ class InputMonitor:
         return self._on_decoded(t, message, None, None)  # not a codec result: malformed
 
     def _on_rejected(self, t: float, message: str | None, reason: str) -> FrameVerdict:
-        rx = self._receivers.get(message) if message is not None else None
-        if message is None or rx is None:
+        rx = self._receivers.get(message) if isinstance(message, str) else None
+        if rx is None:
             return self._verdict(FrameVerdict(reason, False, message))
         self._expire_one(message, rx, t)
         if reason in E2E_ERROR_REASONS:
