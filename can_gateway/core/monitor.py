@@ -342,9 +342,7 @@ class InputMonitor:
 
     # -- frames -------------------------------------------------------------
 
-    def on_frame(
-        self, t: float, message: str | None, result: Decoded | Rejected
-    ) -> FrameVerdict:
+    def on_frame(self, t: float, message: str | None, result: Decoded | Rejected) -> FrameVerdict:
         """Book one received frame: `result` is the codec's Decoded or Rejected."""
         self._counters["frames"] += 1
         if not isinstance(t, (int, float)) or not math.isfinite(t):
@@ -367,18 +365,20 @@ class InputMonitor:
         self._last_frame_t = t if last is None else max(t, last)
 
         if isinstance(result, Rejected):
-            # RejectReason is a StrEnum: str() is its value (a reason this monitor does not
-            # know is judged as not believable, below)
+            # booked by the reason's value (a reason this monitor does not know is judged as
+            # not believable, below)
             name = message if message is not None else result.message
-            return self._on_rejected(t, name, str(result.reason))
+            reason = result.reason
+            return self._on_rejected(
+                t, name, reason.value if isinstance(reason, Enum) else str(reason)
+            )
         if isinstance(result, Decoded):
             name = message if message is not None else result.message
             return self._on_decoded(t, name, result.counter, result.values)
         return self._on_decoded(t, message, None, None)  # not a codec result: malformed
 
     def _on_rejected(self, t: float, message: str | None, reason: str) -> FrameVerdict:
-        rx = self._receivers.get(message) if isinstance(message, str) else None
-        if rx is None:
+        if not isinstance(message, str) or (rx := self._receivers.get(message)) is None:
             return self._verdict(FrameVerdict(reason, False, message))
         self._expire_one(message, rx, t)
         if reason in E2E_ERROR_REASONS:
