@@ -1044,3 +1044,22 @@ def test_a_rejected_frame_naming_its_message_oddly_is_booked_not_a_crash() -> No
     assert m.on_frame(0.0, None, FakeDecoded(["M"], {}, 0)).reason == "unmonitored_message"  # type: ignore[arg-type]
     counts = m.counters()
     assert counts["frames"] == 2 and counts["verdict.bad_crc"] == 1
+
+
+def test_the_callers_message_name_is_the_one_booked() -> None:
+    """on_frame(t, message, result): the caller's name wins over the one in the result (the
+    pipeline names every frame; a Rejected without a name is booked under it)."""
+    m = _exact_monitor()
+    assert m.on_frame(0.0, "M", FakeDecoded("other", {"s": 1.0}, 0)).accepted
+    assert m.sample(0.0).valid
+    bad = m.on_frame(0.25, "M", FakeRejected("bad_crc", None))
+    assert bad.message == "M" and bad.check is CheckStatus.ERROR
+    assert m.counters()["verdict.bad_crc"] == 1
+
+
+def test_a_result_that_is_no_codec_result_is_malformed_after_good_frames_too() -> None:
+    m = _exact_monitor()
+    assert m.on_frame(0.0, "M", FakeDecoded("M", {"s": 1.0}, 0)).accepted
+    verdict = m.on_frame(0.25, "M", object())  # type: ignore[arg-type]
+    assert verdict.reason == "malformed" and not verdict.accepted
+    assert not m.sample(0.25).valid  # the message is not usable after it
