@@ -20,6 +20,9 @@ from can_gateway.replay import ENGINES, READERS, ReplayStats, pipeline_for, repl
 HELP = "run the live pipeline over a bus log (candump -L .log, .asc, .blf, .trc, ... )"
 
 PROGRESS_MIN_BYTES = 4 << 20  # show progress only for logs of some size
+# Events printed after the summary: the J1939 claim adds two at the start (claiming, claim
+# stands), which must not push a damaged log's own events out of view.
+EVENTS_SHOWN = 30
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -212,5 +215,5 @@ def print_summary(pipeline: Any, stats: ReplayStats, stream: IO[str]) -> None:
         f"log {stats.log_s:.1f} s replayed in {stats.wall_s:.2f} s: {speed:.0f}x real time",
         file=stream,
     )
-    for event in stats.events[:20]:
+    for event in stats.events[:EVENTS_SHOWN]:
         print(f"event at {event.t:.3f}: {event.name} {event.detail}", file=stream)
