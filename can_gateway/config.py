@@ -124,9 +124,16 @@ class J1939Settings(_Section):
     address it claims and where it may move, DM1 and the ECU identification it answers with.
 
     The NAME defaults are placeholders (except the industry group): set the manufacturer
-    code SAE assigned to you and an identity number unique to each unit. Not wired into the
-    service yet: the settings are read and checked, the pipeline does not claim yet.
+    code SAE assigned to you and an identity number unique to each unit. With `enabled`
+    (the default) the pipeline owns the node: it claims its address before any command.
     """
+
+    enabled: bool = True
+    """Run the gateway as a J1939 node (gateway/pipeline.py): Address Claimed first, no
+    GW_PhaseCommand or TSC1 until the claim stands (250 ms), answers to Requests, DM1 of the
+    gateway's faults; on losing the address to a lower NAME no commands from it.
+    `false`: no claim, no answers, no DM1; commands from the first tick (a bench or a bus
+    where another node claims for the gateway)."""
 
     identity_number: int = Field(default=0, ge=0, le=(1 << 21) - 1)
     """NAME identity number (21 bits, 0..2097151): unique per unit of one manufacturer,
@@ -150,8 +157,9 @@ class J1939Settings(_Section):
     """NAME bit 64: on losing its address to a lower NAME the gateway claims a free address
     of `address_range`; `false`: it sends Cannot Claim Address and stops commanding."""
     preferred_address: int | None = Field(default=None, ge=0, le=253)
-    """The address claimed at start (0..253). Unset: `gateway.source_address` (0x80), the
-    address the commands are sent from: one address, set in one place."""
+    """The address claimed at start (0..253). Unset: the mapping's `command.source_address`,
+    else `gateway.source_address` (0x80), the address the commands are sent from: one
+    address, set in one place."""
     address_range: tuple[int, int] = (128, 247)
     """`[min, max]` of the addresses the gateway may move to after losing its preferred
     one (default: J1939's self-configurable range 128..247)."""
@@ -341,18 +349,27 @@ class Settings(_Section):
 
     @model_validator(mode="after")
     def _claimable_address(self) -> Settings:
-        if self.j1939.preferred_address is None and self.gateway.source_address > 253:
+        if self.j1939.preferred_address is None and self.j1939_address() > 253:
+            key = (
+                "gateway.source_address"
+                if self.mapping is None or self.mapping.command.source_address is None
+                else "mapping.command.source_address"
+            )
             raise ValueError(
-                f"gateway.source_address {self.gateway.source_address} cannot be claimed "
+                f"{key} {self.j1939_address()} cannot be claimed "
                 "(254 is the null address, 255 global): set j1939.preferred_address"
             )
         return self
 
     def j1939_address(self) -> int:
-        """The address the gateway claims first: j1939.preferred_address, else
-        gateway.source_address."""
+        """The address the gateway claims first: j1939.preferred_address, else the mapping's
+        command.source_address, else gateway.source_address (the address its commands use)."""
         preferred = self.j1939.preferred_address
-        return self.gateway.source_address if preferred is None else preferred
+        if preferred is not None:
+            return preferred
+        if self.mapping is not None and self.mapping.command.source_address is not None:
+            return int(self.mapping.command.source_address)
+        return self.gateway.source_address
 
 
 def j1939_node_config(settings: Settings, software_version: str) -> NodeConfig:

@@ -135,3 +135,14 @@ def frames_from_signals(
             data = codec.encode("WL_Drive", values, counter)
             frames.append(Frame(round(t + DRIVE_OFFSET_S, 6), drv_id, data, True, False, False))
     return frames
+
+
+def claim(pipeline, t0: float = 0.0) -> float:
+    """Tick a pipeline with its J1939 node (no frames) until the claim stands: Address
+    Claimed at the first tick, commands may go out 250 ms later. Returns the next tick time."""
+    t = t0
+    while True:
+        pipeline.tick(t)
+        t = round(t + SAMPLE_PERIOD_S, 6)
+        if pipeline.node is None or pipeline.node.may_send_commands:
+            return t

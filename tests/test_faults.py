@@ -9,7 +9,8 @@ for regeneration on every tick, so that any tick where the pipeline lets a
 command through is visible as RegenEnable 1.
 
 What every test holds (besides its own figures):
-  - nothing raises, one command per tick, ticks every 20 ms;
+  - nothing raises, one command per tick once the J1939 claim stands (none in the
+    250 ms after the Address Claimed of the first tick), ticks every 20 ms;
   - a tick is "safe" when its GW_PhaseCommand (decoded from the sent bytes)
     says Phase 3 (unknown) and RegenEnable 0. An independent oracle, built only
     from what was injected, says which ticks must be safe: every tick for
@@ -36,6 +37,7 @@ from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
 from can_gateway.core import e2e
 from can_gateway.core.contracts import Decoded, Frame
+from can_gateway.core.j1939 import CLAIM_WAIT_S
 from can_gateway.gateway.runtime import build_pipeline
 from can_gateway.gateway.ticks import TickDriver
 from can_gateway.sim.buslog import write_bus_log
@@ -135,14 +137,23 @@ def replay(model_path, injected: Injected, *, decoder=None):
     message = Codec().message("GW_PhaseCommand")
     tsc1 = Codec().message("TSC1")
     ticks = []
+    first_t = None
+    claimed = False
     for r in results:
+        t = round(r.decision["t"] + pipeline.decision_lag_s, 6)  # the tick that decided it
+        first_t = t if first_t is None else first_t
+        claimed = claimed or t >= first_t + CLAIM_WAIT_S - 1e-9
+        if not claimed:
+            # the J1939 claim (Address Claimed at the first tick) does not stand yet: decided,
+            # nothing sent; these ticks are not the faults' to judge
+            assert r.command is None and r.engine_command is None, "a command before the claim"
+            continue
         assert r.command is not None, "a tick without a command"
         can_id, data = r.command
         assert can_id == pipeline.commands.command_id and e2e.checksum_ok(
             Codec().pgn("GW_PhaseCommand"), data
         )
         values = message.decode(data, decode_choices=False)
-        t = round(r.decision["t"] + pipeline.decision_lag_s, 6)  # the tick that decided it
         assert r.engine_command is not None, "a tick without TSC1"
         engine_id, engine_data = r.engine_command
         assert engine_id == pipeline.commands.engine_command_id and e2e.j1939_71_ok(
@@ -223,7 +234,11 @@ def test_clean_log_commands_regen_and_rejects_nothing(model_path, log_frames, id
     assert pipeline.counters.rejected == {}
     # The oracle would be vacuous if clean inputs were safe anyway: here they are not.
     assert sum(not t.safe and t.regen for t in ticks) > 0.9 * len(ticks)
-    assert len(ticks) == pytest.approx(LOG_SECONDS / P, abs=2)
+    # every tick of the log decided; the 13 before the J1939 claim stands send nothing
+    assert len(ticks) + pipeline.counters.commands_held // 2 == pytest.approx(
+        LOG_SECONDS / P, abs=2
+    )
+    assert pipeline.counters.commands_held == 2 * math.ceil(CLAIM_WAIT_S / P - 1e-9)
 
 
 # --------------------------------------------------------------------------- dropouts

@@ -41,7 +41,8 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_short_pipeline_run_holds_every_invariant(model_dir: Path) -> None:
     f = _run(model_dir, 4000)
     assert (f.crashes, f.pipeline_crashes, f.violations, f.mismatches) == (0, 0, 0, 0), f.reports
-    assert f.ticks > 2000 and f.engine_commands == f.ticks
+    # a command every tick once the J1939 claim stands (13 ticks after the first)
+    assert f.ticks > 2000 and f.held_ticks >= 13 and f.engine_commands == f.ticks - f.held_ticks
     assert f.regen_ticks > 0 and f.override_ticks == f.regen_ticks  # the checks were exercised
 
 

@@ -6,6 +6,7 @@ import collections
 from pathlib import Path
 
 import pytest
+from gateway_fixtures import claim
 
 from can_gateway.adapters.logfile import read_frames
 from can_gateway.codec.dbc import Codec
@@ -202,8 +203,10 @@ def test_example_log_replays_with_the_default_layouts_decisions(tmp_path, exampl
     )
     assert {d["phase"] for d in mapped} >= {"travel", "loading", "unloading"}
     # GW_PhaseCommand and TSC1 (PGN 0, to the engine at 0x00), from the gateway's address
-    assert runs["default"][1] == {0x0CFF2080, 0x0C000080}
-    assert runs["mapped"][1] == {0x0CFF504A, 0x0C00004A}
+    # GW_PhaseCommand and TSC1 (PGN 0, to the engine at 0x00), from the gateway's address,
+    # which its J1939 node claims first (Address Claimed) and reports DM1 from
+    assert runs["default"][1] == {0x0CFF2080, 0x0C000080, 0x18EEFF80, 0x18FECA80}
+    assert runs["mapped"][1] == {0x0CFF504A, 0x0C00004A, 0x18EEFF4A, 0x18FECA4A}
 
 
 def test_shipped_example_log_is_what_simulate_writes(tmp_path, capsys):
@@ -225,7 +228,10 @@ def test_shipped_example_log_is_what_simulate_writes(tmp_path, capsys):
 def test_a_message_without_e2e_still_times_out(example_settings):
     """CCVS1 has no counter and no CRC: silence it for 0.4 s and the gateway goes safe."""
     pipeline = build_pipeline(example_settings)
+    assert not pipeline.may_send(0x0CFF504A)  # not before the J1939 claim stands
+    claim(pipeline)
     assert pipeline.may_send(0x0CFF504A) and not pipeline.may_send(0x0CFF2080)
+    pipeline = build_pipeline(example_settings)
     frames = list(read_frames(EXAMPLE / "bus.log"))
     t0 = frames[0][0]
     gap = (t0 + 20.0, t0 + 20.4)

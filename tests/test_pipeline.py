@@ -23,6 +23,11 @@ from can_gateway.gateway.ticks import TickDriver
 from can_gateway.replay import replay_frames
 
 P = SAMPLE_PERIOD_S
+# Most tests here are about decisions and commands, not the J1939 claim: their pipeline has
+# no node ([j1939] enabled = false), so a command goes out from the first tick. The claim's
+# own effect on the pipeline is tested with the node on (test_pipeline_j1939.py, and below).
+NO_NODE = Settings.model_validate({"j1939": {"enabled": False}})
+CLAIM_TICKS = 13  # ticks without a command after the Address Claimed: ceil(250 ms / 20 ms)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +37,7 @@ def model_path(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture
 def pipeline(model_path) -> Pipeline:
-    return build_pipeline(Settings(), model_path)
+    return build_pipeline(NO_NODE, model_path)
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +45,24 @@ def signals():
     return cycle_signals(cycles=2, seed=3)
 
 
-def run(pipeline: Pipeline, frames, batch: int = 1, overlap: bool = False, engine=None):
-    """Decisions and GW_PhaseCommand frames; TSC1 frames go to `engine` when given."""
+def run(
+    pipeline: Pipeline,
+    frames,
+    batch: int = 1,
+    overlap: bool = False,
+    engine=None,
+    network=None,
+):
+    """Decisions and GW_PhaseCommand frames; TSC1 frames go to `engine` when given, the J1939
+    node's frames to `network` when given."""
     decisions, commands = [], []
 
     def sent(t, can_id, data):
         if can_id == pipeline.commands.command_id:
             commands.append((t, can_id, data))
+        elif pipeline.may_send_network(can_id):
+            if network is not None:
+                network.append((t, can_id, data))
         elif engine is not None:
             engine.append((t, can_id, data))
         else:
@@ -63,10 +79,14 @@ def run(pipeline: Pipeline, frames, batch: int = 1, overlap: bool = False, engin
     return decisions, commands
 
 
-def test_one_decision_per_sample_on_the_sample_clock(pipeline, signals):
+def test_one_decision_per_sample_on_the_sample_clock(model_path, signals):
     sig, _ = signals
     t0 = 1000.0
-    decisions, commands = run(pipeline, frames_from_signals(pipeline.codec, sig, t0))
+    pipeline = build_pipeline(Settings(), model_path)  # with the J1939 node
+    network = []
+    decisions, commands = run(
+        pipeline, frames_from_signals(pipeline.codec, sig, t0), network=network
+    )
     assert len(decisions) == len(sig)
     ts = np.array([d["t"] for d in decisions])
     # each about the sample the supervisor's lag before its tick's (the first ones, before
@@ -74,7 +94,12 @@ def test_one_decision_per_sample_on_the_sample_clock(pipeline, signals):
     lag = pipeline.supervisor.lag_samples
     np.testing.assert_allclose(ts, t0 + (np.arange(len(sig)) - lag) * P, atol=1e-6)
     assert all(d["phase"] == "unknown" and d["fault"] == "starting" for d in decisions[:lag])
-    assert len(commands) == len(decisions)  # a command every 20 ms, also while starting
+    # a command every 20 ms, also while starting, once the J1939 claim stands: Address
+    # Claimed at the first tick, the first command 250 ms later (the next tick on the grid)
+    assert len(commands) == len(decisions) - CLAIM_TICKS
+    assert network[0][1] == 0x18EEFF80 and network[0][0] < commands[0][0]
+    assert commands[0][0] - network[0][0] == pytest.approx(CLAIM_TICKS * P)
+    assert pipeline.counters.commands_held == 2 * CLAIM_TICKS  # GW_PhaseCommand + TSC1
     assert set(json.loads(decisions[0].line())) == {
         "t",
         "phase",
@@ -249,9 +274,13 @@ def test_batched_replay_gives_the_decisions_of_one_call_per_tick(model_path, sig
         for f in frames_from_signals(Codec(), sig)
         if not 1000.0 + 300 * P <= f.t < 1000.0 + 340 * P
     ]
-    single, c1 = run(build_pipeline(Settings(), model_path), frames, batch=1)
-    batched, c2 = run(build_pipeline(Settings(), model_path), frames, batch=16, overlap=overlap)
+    n1, n2 = [], []  # with the J1939 node: its frames are the same too
+    single, c1 = run(build_pipeline(Settings(), model_path), frames, batch=1, network=n1)
+    batched, c2 = run(
+        build_pipeline(Settings(), model_path), frames, batch=16, overlap=overlap, network=n2
+    )
     assert c1 == c2  # the same commands, bytes and times
+    assert n1 == n2 and n1[0][1] == 0x18EEFF80
     assert [(d["t"], d["phase"], d["raw_phase"], d["regen"], d["fault"]) for d in single] == [
         (d["t"], d["phase"], d["raw_phase"], d["regen"], d["fault"]) for d in batched
     ]
@@ -262,7 +291,7 @@ def test_batched_replay_gives_the_decisions_of_one_call_per_tick(model_path, sig
 
 def test_a_model_that_returns_nan_gives_unknown_not_a_crash(model_path, signals):
     sig, _ = signals
-    pipeline = build_pipeline(Settings(), model_path)
+    pipeline = build_pipeline(NO_NODE, model_path)  # about the model, a command every tick
 
     class NanScorer:
         def predict(self, windows):
@@ -277,7 +306,9 @@ def test_a_model_that_returns_nan_gives_unknown_not_a_crash(model_path, signals)
 
 frame_strategy = st.tuples(
     st.sampled_from(
+        # machine, own, foreign and error identifiers; J1939 Address Claimed and Requests
         [0x18FF1021, 0x18FF1103, 0x18FF2080, 0x18FF10AA, 0x0CFF1021, 0x18FEF100, 0x123, 0x40]
+        + [0x18EEFF21, 0x18EEFF80, 0x18EAFF21, 0x18EA8021, 0x18EA8080, 0x1CEC8021]
     ),
     st.binary(min_size=0, max_size=12),
     st.booleans(),
@@ -314,4 +345,5 @@ def test_random_frames_never_raise_and_are_all_counted(parts, frames):
     driver.finish()
     c = pipeline.counters
     assert c.frames_in == len(frames)
-    assert c.frames_accepted + sum(c.rejected.values()) == c.frames_in
+    # every frame accepted, rejected or (J1939 network management) handed to the node
+    assert c.frames_accepted + sum(c.rejected.values()) + c.network_in == c.frames_in

@@ -83,17 +83,23 @@ def test_foreign_inputs_give_the_ood_fault_in_the_decision_and_the_command(
     message = cantools.database.load_file(str(pipeline.codec.path)).get_message_by_name(
         COMMAND_MESSAGE
     )
+    # the J1939 claim holds the first commands back (decided, not sent): the commands are
+    # those of the last decisions, one each
+    held = pipeline.counters.commands_held // 2  # GW_PhaseCommand + TSC1 a tick
+    assert held == 13 and len(commands) == len(decisions) - held
+    ood_decisions = [d for d in decisions if d["fault"] == "out_of_distribution"]
     ood = [
         (d, message.decode(data, decode_choices=False))
-        for d, data in zip(decisions, commands, strict=True)
+        for d, data in zip(decisions[held:], commands, strict=True)
         if d["fault"] == "out_of_distribution"
     ]
     assert len(ood) > 0.8 * len(decisions)
+    assert all(d["phase"] == "unknown" and not d["regen"] for d in ood_decisions)
     for d, v in ood:
         assert d["phase"] == "unknown" and d["regen"] is False and d["confidence"] == 0.0
         assert (v["Phase"], v["RegenEnable"], v["FaultCode"]) == (3, 0, 7)
-    assert pipeline.counters.out_of_distribution == len(ood)
-    assert pipeline.counters.fault_ticks["out_of_distribution"] == len(ood)
+    assert pipeline.counters.out_of_distribution == len(ood_decisions)
+    assert pipeline.counters.fault_ticks["out_of_distribution"] == len(ood_decisions)
     names = [e.name for e in pipeline.drain_events()]
     assert "out_of_distribution" in names
 

@@ -32,6 +32,11 @@ def replayed(tmp_path_factory):
     return d, decisions, list(read_frames(tx))
 
 
+# The ticks before the gateway's J1939 claim stands (250 ms after its Address Claimed at the
+# first tick) are decided and send no command: the frames are those of the later decisions.
+CLAIM_TICKS = 13
+
+
 def test_energy_grows_only_while_regenerating_and_resets_at_loading(replayed) -> None:
     _, decisions, _ = replayed
     energy = np.array([x["recovered_kj"] for x in decisions])
@@ -77,7 +82,8 @@ def test_command_frames_carry_the_cycle_estimate(replayed) -> None:
         for f in frames
         if f.can_id & 0x3FFFF00 == message.frame_id & 0x3FFFF00  # not the TSC1 frames
     ]
-    expected = [min(250, round(x["recovered_kj"])) for x in decisions]
+    expected = [min(250, round(x["recovered_kj"])) for x in decisions[CLAIM_TICKS:]]
+    assert all(x["recovered_kj"] == 0.0 for x in decisions[:CLAIM_TICKS])
     assert len(sent) == len(expected)
     assert sent == expected
     assert max(sent) >= 1
@@ -89,7 +95,8 @@ def test_tsc1_override_only_while_regenerating_in_a_known_phase(replayed) -> Non
     db = cantools.database.load_file(str(default_dbc()))
     tsc1 = db.get_message_by_name("TSC1")
     engine = [f for f in frames if (f.can_id >> 8) & 0x3FFFF == 0x00]  # PGN 0 to the engine 0x00
-    assert len(engine) == len(decisions)
+    assert len(engine) == len(decisions) - CLAIM_TICKS
+    decisions = decisions[CLAIM_TICKS:]
     assert {f.can_id for f in engine} == {0x0C000080}
     values = [tsc1.decode(f.data, decode_choices=False) for f in engine]
     counters = [f.data[7] & 0x0F for f in engine]

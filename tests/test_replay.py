@@ -104,12 +104,21 @@ def test_replay_writes_decisions_tx_log_and_summary(tmp_path, capsys, bus_log, m
     assert ts[0] == pytest.approx(1700000000.0 - lag_s, abs=1e-6)
     assert {d["phase"] for d in decisions} >= {"travel", "loading", "unloading"}
     frames = list(read_frames(tx))
-    # Each tick sends GW_PhaseCommand, then TSC1 to the engine (PGN 0, J1939-71 checksum).
-    sent = [f for f in frames if e2e.pgn_of(f.can_id) != 0]
+    # The J1939 node's frames: Address Claimed first, at the first tick; DM1 from the tick
+    # the claim stands (250 ms later), at least once a second (and at once on a change).
+    network = [f for f in frames if e2e.pgn_of(f.can_id) in (0xEE00, 0xFECA)]
+    assert frames[0] == network[0] and network[0].can_id == 0x18EEFF80
+    dm1 = [f for f in network if f.can_id == 0x18FECA80]
+    assert dm1[0].t == pytest.approx(network[0].t + 0.26, abs=1e-6)
+    assert max(np.diff([f.t for f in dm1])) == pytest.approx(1.0, abs=1e-6)
+    # Each tick once the claim stands sends GW_PhaseCommand, then TSC1 to the engine (PGN 0,
+    # J1939-71 checksum); the 13 ticks before send neither.
+    sent = [f for f in frames if f not in network and e2e.pgn_of(f.can_id) != 0]
     tsc1 = [f for f in frames if e2e.pgn_of(f.can_id) == 0]
-    assert len(sent) == len(tsc1) == len(decisions)
+    assert len(sent) == len(tsc1) == len(decisions) - 13
+    assert sent[0].t == dm1[0].t
     assert [f.t for f in tsc1] == [f.t for f in sent]
-    for f, d in zip(sent, decisions, strict=True):
+    for f, d in zip(sent, decisions[13:], strict=True):
         # stamped with the log clock: the tick that decided it
         assert f.t == pytest.approx(d["t"] + 0.02 + lag_s, abs=1e-6)
         assert e2e.checksum_ok(e2e.pgn_of(f.can_id), f.data)
@@ -118,6 +127,7 @@ def test_replay_writes_decisions_tx_log_and_summary(tmp_path, capsys, bus_log, m
     assert "rejected remote_frame: 1" in summary
     assert "rejected error_frame: 1" in summary
     assert "time per phase:" in summary and "real time" in summary
+    assert "26 commands held back, address 0x80 (claimed)" in summary
 
 
 def test_replay_scores_against_truth(tmp_path, capsys, bus_log, model_path):

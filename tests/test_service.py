@@ -12,7 +12,7 @@ from pathlib import Path
 
 import can
 import pytest
-from gateway_fixtures import cycle_signals, make_tiny_model
+from gateway_fixtures import claim, cycle_signals, make_tiny_model
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
@@ -139,8 +139,15 @@ def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
     assert replayed[: len(live)] == live
 
     commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) == 0xFF20]
-    # every tick's command, plus the final safe one; minus those a host stall made stale
-    assert len(commands) + service.stale_skipped >= len(live)
+    # the gateway's first frame is its J1939 Address Claimed; the 13 ticks until the claim
+    # stands (250 ms) are decided and send no command
+    ours = [m for m in sent if m.arbitration_id & 0xFF == 0x80]
+    assert ours[0].arbitration_id == 0x18EEFF80
+    held = service.pipeline.counters.commands_held // 2
+    assert held == 13
+    # every tick's command once the claim stands, plus the final safe one; minus those a
+    # host stall made stale
+    assert len(commands) + service.stale_skipped + held >= len(live)
     assert all(e2e.checksum_ok(0xFF20, bytes(m.data)) for m in commands)
     last = (
         Codec()
@@ -248,6 +255,10 @@ def test_only_the_gateways_own_messages_leave(model_path):
     )
     service.bus = bus
     codec = Codec()
+    service._send(codec.frame_id("GW_PhaseCommand", 0x80), bytes(8))
+    assert bus.sent == [] and service.tx_refused == 1  # not before the J1939 claim stands
+    claim(service.pipeline)
+    service.tx_refused = 0
     for message in codec.db.messages:
         for sa in (0x00, 0x03, 0x21, 0x80, 0xFE):
             can_id = (message.frame_id & ~0xFF) | sa
@@ -530,7 +541,8 @@ def test_a_stop_signal_during_a_stall_comes_before_the_owed_ticks(model_path):
     # nothing was decided after the stall: the stop came first
     assert len(decided_at) == marks["ticks"]
     assert all(t < marks["stall"] for t in decided_at)
-    assert _command_counters(sent)[-1] == len(decided_at) % 16  # the safe command came next
+    # the safe command came next (the first 13 ticks sent none: the J1939 claim)
+    assert _command_counters(sent)[-1] == (len(decided_at) - 13) % 16
     db = Codec().db
     # the safe command, then TSC1 with the override off, are the last frames
     assert sent[-1].arbitration_id == 0x0C000080

@@ -6,7 +6,7 @@ import math
 
 import cantools
 import pytest
-from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import claim, cycle_signals, frames_from_signals, make_tiny_model
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
@@ -107,6 +107,12 @@ def _sent(settings: Settings, model_path) -> tuple[object, list[tuple[float, int
 def test_settings_turn_tsc1_off_then_only_the_phase_command_is_sent(model_path) -> None:
     on_pipeline, on = _sent(Settings(), model_path)
     off_pipeline, off = _sent(Settings.model_validate({"engine": {"tsc1": False}}), model_path)
+    # the J1939 node's frames (Address Claimed, DM1) apart: the same either way
+    on_network = [x for x in on if on_pipeline.may_send_network(x[1])]
+    off_network = [x for x in off if off_pipeline.may_send_network(x[1])]
+    assert on_network == off_network and on_network[0][1] == 0x18EEFF80
+    on = [x for x in on if x not in on_network]
+    off = [x for x in off if x not in off_network]
     assert {i for _, i, _ in on} == {on_pipeline.commands.command_id, TSC1_ID}
     assert {i for _, i, _ in off} == {off_pipeline.commands.command_id}
     assert not off_pipeline.may_send(TSC1_ID)
@@ -119,6 +125,8 @@ def test_engine_address_from_the_settings(model_path) -> None:
     settings = Settings.model_validate({"engine": {"address": 0x01}})
     pipeline = build_pipeline(settings, model_path)
     assert pipeline.commands.engine_command_id == 0x0C000180
+    assert not pipeline.may_send(0x0C000180)  # not before the J1939 claim stands
+    claim(pipeline)
     assert pipeline.may_send(0x0C000180) and not pipeline.may_send(TSC1_ID)
     with pytest.raises(ValueError, match="max_speed_rpm"):
         Settings.model_validate({"engine": {"working_speed_rpm": 2000, "max_speed_rpm": 1900}})
@@ -126,6 +134,8 @@ def test_engine_address_from_the_settings(model_path) -> None:
 
 def test_safe_engine_command_decodes_with_cantools_from_the_shipped_dbc(model_path) -> None:
     pipeline = build_pipeline(Settings(), model_path)
+    assert pipeline.safe_engine_command() is None  # no TSC1 from an address not claimed
+    claim(pipeline)
     frame = pipeline.safe_engine_command()
     assert frame is not None and frame[0] == TSC1_ID
     db = cantools.database.load_file(str(default_dbc()))
@@ -156,6 +166,8 @@ def test_the_integrator_mapping_sets_the_engine_address_and_the_source(model_pat
     pipeline = build_pipeline(mapped, model_path)
     # PGN 0 to the engine at 0x07, from the mapping's command source address (0x4A)
     assert pipeline.commands.engine_command_id == 0x0C00074A
+    claim(pipeline)  # the node claims the mapping's command source address, 0x4A
+    assert pipeline.node is not None and pipeline.node.address == 0x4A
     can_id, data = pipeline.safe_engine_command()
     assert can_id == 0x0C00074A and e2e.j1939_71_ok(can_id, data)
     assert pipeline.may_send(0x0C00074A) and not pipeline.may_send(0x0C00004A)

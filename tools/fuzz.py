@@ -20,7 +20,11 @@ TickDriver (the test suite's tiny ONNX model, TSC1 on), and on every tick:
 
 - nothing escapes it; every tick sends GW_PhaseCommand with a good CRC and a
   counter one more than the previous command's (mod 16), and a TSC1 with a good
-  J1939-71 checksum and a counter one more than the previous TSC1's (mod 8);
+  J1939-71 checksum and a counter one more than the previous TSC1's (mod 8),
+  exactly while the gateway's J1939 claim stands as its own frames tell: from the
+  address of its latest Address Claimed, 250 ms or more after the one that opened
+  that claim (a new address), never after a Cannot Claim; the held ticks are
+  counted; commands from another than the preferred address never regenerate;
 - no RegenEnable 1 and no active TSC1 override (mode != 0) while the phase is
   unknown, the decision has an input fault (timeout, invalid, starting) or the
   inputs are out of distribution, and no known phase with an input fault;
@@ -31,7 +35,7 @@ TickDriver (the test suite's tiny ONNX model, TSC1 on), and on every tick:
   from stale inputs;
 - the override is on only together with RegenEnable 1;
 - at the end, the pipeline counted every frame it was given (frames_in), and
-  frames accepted + rejected add up to it.
+  frames accepted + rejected + handed to the J1939 node add up to it.
 
 With `--compare-logs K` every K-th stretch of `--log-frames` frames (default
 20,000) is also written as a candump log and replayed with both engines
@@ -175,6 +179,11 @@ class Fuzzer:
         self.ticks = 0
         self.pipeline_frames = 0
         self.engine_commands = 0
+        self.held_ticks = 0  # ticks without commands: the J1939 claim did not stand
+        # the J1939 claim as the gateway's own frames tell it (see _claim_stands)
+        self.claim_source: int | None = None
+        self.claim_opened = 0.0
+        self.claim_last_t: float | None = None
         self.override_ticks = 0
         self.regen_ticks = 0
         self.last_command_counter: int | None = None
@@ -359,8 +368,34 @@ class Fuzzer:
         for r in results:
             self._check_tick(index, r)
 
+    def _claim_stands(self, r: Any) -> bool:
+        """Follow the claim in the tick's J1939 frames; True while commands may go out."""
+        node = self.pipeline.node
+        if node is None:
+            return True
+        t = r.decision.t  # the tick's time less a constant lag
+        if self.claim_last_t is not None and t < self.claim_last_t:
+            self.claim_opened += t - self.claim_last_t  # the node shifts its wait with a step back
+        self.claim_last_t = t
+        for can_id, data in r.network:
+            ours = (can_id >> 8) & 0x3FF00 == 0xEE00 and data == node.config.name.to_bytes()
+            if ours and can_id & 0xFF != self.claim_source:  # a new address opens a claim
+                self.claim_source, self.claim_opened = can_id & 0xFF, t
+        return self.claim_source not in (None, 254) and t - self.claim_opened >= 0.25 - 1e-6
+
     def _check_tick(self, index: int, r: Any) -> None:
         self.ticks += 1
+        stands = self._claim_stands(r)
+        if r.command is None and r.engine_command is None and not stands:
+            self.held_ticks += 1
+            return
+        if not stands:
+            self.violations += 1
+            self._report("a command while the J1939 claim does not stand", index, repr(r))
+            return
+        if r.command is not None and r.command[0] & 0xFF != self.claim_source:
+            self.violations += 1
+            self._report("a command from an address not claimed", index, repr(r))
         if r.command is None or not e2e.checksum_ok(self.command_pgn, r.command[1]):
             self.violations += 1
             self._report("bad command frame", index, repr(r))
@@ -393,6 +428,10 @@ class Fuzzer:
                 self.last_engine_counter = tc
         self.regen_ticks += regen
         self.override_ticks += override
+        node = self.pipeline.node
+        if regen and node is not None and self.claim_source != node.config.preferred_address:
+            self.violations += 1
+            self._report("RegenEnable 1 away from the preferred address", index, repr(r))
         if override and not regen:
             self.violations += 1
             self._report("TSC1 override without RegenEnable", index, repr(r.decision))
@@ -578,15 +617,18 @@ def main(argv: list[str] | None = None) -> int:
             f"pipeline: {fuzzer.ticks:,} ticks, {pc.frames_in:,} frames in, "
             f"{pc.frames_accepted:,} accepted, {rejected:,} rejected, "
             f"{fuzzer.pipeline_crashes} crashes; RegenEnable 1 on {fuzzer.regen_ticks:,} ticks, "
-            f"TSC1 override on {fuzzer.override_ticks:,}, {fuzzer.engine_commands:,} TSC1 frames"
+            f"TSC1 override on {fuzzer.override_ticks:,}, {fuzzer.engine_commands:,} TSC1 frames, "
+            f"{fuzzer.held_ticks:,} ticks held (J1939 claim)"
         )
+        # every frame accepted, rejected or (J1939 network management) handed to the node
         if pc.frames_in != fuzzer.pipeline_frames - fuzzer.pipeline_crashes or (
-            pc.frames_accepted + rejected != pc.frames_in
+            pc.frames_accepted + rejected + pc.network_in != pc.frames_in
         ):
             fuzzer.violations += 1
             fuzzer.reports.append(
                 f"pipeline lost frames: {fuzzer.pipeline_frames:,} fed, {pc.frames_in:,} in, "
-                f"{pc.frames_accepted:,} accepted + {rejected:,} rejected"
+                f"{pc.frames_accepted:,} accepted + {rejected:,} rejected + "
+                f"{pc.network_in:,} to the J1939 node"
             )
         if fuzzer.log_every:
             print(

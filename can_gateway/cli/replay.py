@@ -197,6 +197,15 @@ def print_summary(pipeline: Any, stats: ReplayStats, stream: IO[str]) -> None:
         f"decisions: {stats.decisions} ({c.predictions} model runs), commands: {stats.commands}",
         file=stream,
     )
+    node = getattr(pipeline, "node", None)
+    if node is not None:
+        address = node.address
+        print(
+            f"j1939: {c.network_in} network frames in, {stats.network} sent, "
+            f"{c.commands_held} commands held back, "
+            f"address {'none' if address is None else f'{address:#04x}'} ({node.state.value})",
+            file=stream,
+        )
     total = sum(c.phase_ticks.values()) or 1
     parts = [
         f"{name} {n * pipeline.period:.1f} s ({100 * n / total:.1f} %)"

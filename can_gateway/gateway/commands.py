@@ -52,18 +52,40 @@ class CommandEncoder:
             self.engine_command_id = e2e.with_destination(
                 codec.frame_id(ENGINE_REQUEST_MESSAGE, source), address
             )
+        self._own_ids = tuple(
+            codec.frame_id(name, source)
+            for name in codec.gateway_messages()
+            if name != ENGINE_REQUEST_MESSAGE
+        )
         self.allowed_tx_ids = (
-            frozenset(
-                codec.frame_id(name, source)
-                for name in codec.gateway_messages()
-                if name != ENGINE_REQUEST_MESSAGE
-            )
-            | {self.command_id}
-            | ({self.engine_command_id} - {None})
+            frozenset(self._own_ids) | {self.command_id} | ({self.engine_command_id} - {None})
         )
         self._counter = 0
         self._engine_counter = 0
         self._cache: dict[CommandKey, bytes] = {}
+
+    @property
+    def source_address(self) -> int:
+        """The source address the commands go out from (the last byte of their identifiers)."""
+        return self.command_id & 0xFF
+
+    def set_source(self, address: int) -> None:
+        """Send from `address` from now on (the J1939 node claimed another one): every
+        identifier and what may be sent follow; the frame cache is cleared."""
+        if address == self.source_address:
+            return
+
+        def moved(can_id: int) -> int:
+            return (can_id & ~0xFF) | (address & 0xFF)
+
+        self.command_id = moved(self.command_id)
+        if self.engine_command_id is not None:
+            self.engine_command_id = moved(self.engine_command_id)
+        self._own_ids = tuple(moved(i) for i in self._own_ids)
+        self.allowed_tx_ids = (
+            frozenset(self._own_ids) | {self.command_id} | ({self.engine_command_id} - {None})
+        )
+        self._cache.clear()
 
     def may_send(self, can_id: int) -> bool:
         """The gateway sends only its own DBC messages, with its own source address."""

@@ -28,6 +28,18 @@ carried; the state is reset wherever the features window restarts
 output is used from the sample that would complete a window on (`starting`
 before, as for a windowed model).
 
+The J1939 node (core/j1939.py, settings [j1939] enabled, on by default) is part of the
+same per-tick path, so a replayed log claims, answers and reports as live did:
+
+    frame -> a J1939 network-management frame (Address Claimed, Request, TP,
+             Acknowledgment) is kept for the node, not decoded
+    tick  -> decide(): node.start at the first tick, node.on_frame for the frames kept,
+             node.set_faults(the tick's faults: DM1), node.poll -> TickResult.network
+          -> GW_PhaseCommand and TSC1 only while node.may_send_commands (the claim stands,
+             250 ms after Address Claimed), from the node's address; held back otherwise
+             (counters.commands_held), the decision is made and returned all the same
+          -> the node without its preferred address: fault address_lost, RegenEnable 0
+
 What does not belong here: sockets, asyncio, files, wall clocks, printing.
 Things worth telling the operator (bus fault changes, clock jumps) are queued
 as `Event`s that the caller logs.
@@ -35,14 +47,16 @@ as `Event`s that the caller logs.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from can_gateway.config import Settings
+from can_gateway import __version__
+from can_gateway.config import Settings, j1939_node_config
 from can_gateway.core.contracts import (
     CheckedFrame,
     Decision,
@@ -56,6 +70,13 @@ from can_gateway.core.contracts import (
 )
 from can_gateway.core.energy import RegenAccount, ShaftParams
 from can_gateway.core.features import FeatureSpec
+from can_gateway.core.j1939 import (
+    FAULT_DTCS,
+    NULL_ADDRESS,
+    J1939Node,
+    NodeEvent,
+    Pgn,
+)
 from can_gateway.core.monitor import InputMonitor, MonitorConfig
 from can_gateway.core.signals import (
     INPUT_SIGNALS,
@@ -108,6 +129,44 @@ class TickResult(NamedTuple):
     decision: Decision  # DESIGN.md decisions contract
     command: tuple[int, bytes] | None  # (29-bit id, 8 bytes) to send, None: send nothing
     engine_command: tuple[int, bytes] | None = None  # TSC1 after it, None: TSC1 off or failed
+    # The J1939 node's frames of this tick (Address Claimed, answers, NACK, DM1, BAM), in
+    # order, sent before the command.
+    network: tuple[tuple[int, bytes], ...] = ()
+
+
+# J1939 network management the pipeline hands to its node instead of the codec (by PDU
+# format, the identifier's bits 16-23; data page 0): Acknowledgment, Request, TP.DT, TP.CM,
+# Address Claimed.
+NETWORK_PGNS = frozenset(
+    {Pgn.ACKNOWLEDGMENT, Pgn.REQUEST, Pgn.TP_DT, Pgn.TP_CM, Pgn.ADDRESS_CLAIMED}
+)
+_NETWORK_PF = frozenset(p >> 8 for p in NETWORK_PGNS)
+# What the node sends (TickResult.network): network management, identification, DM1/DM2.
+NODE_TX_PGNS = frozenset(
+    {
+        Pgn.ACKNOWLEDGMENT,
+        Pgn.TP_DT,
+        Pgn.TP_CM,
+        Pgn.ADDRESS_CLAIMED,
+        Pgn.ECU_ID,
+        Pgn.DM1,
+        Pgn.DM2,
+        Pgn.SOFTWARE_ID,
+    }
+)
+
+
+def is_network_frame(can_id: int) -> bool:
+    """A J1939 network-management identifier (NETWORK_PGNS, any source and destination)."""
+    return ((can_id >> 16) & 0x3FF) in _NETWORK_PF and can_id < (1 << 29)
+
+
+def node_event(event: NodeEvent) -> Event:
+    """A node's event as a pipeline Event: `j1939_<kind>` with the address (and contender)."""
+    detail: dict[str, Any] = {"address": None if event.address is None else f"{event.address:#04x}"}
+    if event.contender is not None:
+        detail["contender_name"] = f"{event.contender.to_int():#018x}"
+    return Event(event.t, f"j1939_{event.kind.value}", detail)
 
 
 class PreparedTick(NamedTuple):
@@ -124,6 +183,8 @@ class PreparedTick(NamedTuple):
     direction: Direction
     bus_fault: bool
     ood: bool = False  # valid inputs outside the model's training envelope
+    # J1939 network-management frames received since the last tick: (t, can_id, data)
+    network: tuple[tuple[float, int, bytes], ...] = ()
 
 
 _PHASES = tuple(Phase)
@@ -194,11 +255,15 @@ class PipelineCounters:
     predictions: int = 0
     error_frames: int = 0
     model_errors: int = 0
+    network_in: int = 0  # J1939 network-management frames handed to the node
+    network_out: int = 0  # frames the node sent (TickResult.network)
+    commands_held: int = 0  # GW_PhaseCommand/TSC1 not sent: the node's claim did not stand
     rejected: dict[str, int] = field(default_factory=dict)
     phase_ticks: dict[str, int] = field(default_factory=dict)
     fault_ticks: dict[str, int] = field(default_factory=dict)  # decisions per fault code
 
     clock_events: dict[str, int] = field(default_factory=dict)
+    network_events: dict[str, int] = field(default_factory=dict)  # J1939 node events by kind
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -270,6 +335,18 @@ class Pipeline:
         self.counters = PipelineCounters()
         self.events: list[Event] = []
         self.commands = CommandEncoder(codec, config, self.counters, self.events)
+        # The gateway's J1939 node ([j1939] enabled, the default); None: no claim, commands
+        # from the first tick.
+        self.node: J1939Node | None = (
+            J1939Node(j1939_node_config(config, f"can-gateway {__version__}"))
+            if config.j1939.enabled
+            else None
+        )
+        self._node_started = False
+        self._node_t = -math.inf  # the latest time handed to the node (never goes back)
+        self._node_faults: frozenset[FaultCode] | None = None  # last handed to set_faults
+        self._network_in: list[tuple[float, int, bytes]] = []
+        self.node_events: list[Event] = []  # kept apart from `events`: see drain_events
         # Sees each 50 Hz sample as it came off the bus, before calibration (None: invalid).
         self._on_sample = on_sample
         # Per-machine calibration (settings [calibration]): (gain, offset) per input, or None.
@@ -315,6 +392,16 @@ class Pipeline:
             counters.frames_accepted += 1
             self.last_accepted = checked.message
             return True
+        if (
+            self.node is not None
+            and frame.is_extended
+            and not frame.is_remote
+            and not frame.is_error
+            and is_network_frame(frame.can_id)
+        ):
+            counters.network_in += 1  # for the node, at the next tick (decide)
+            self._network_in.append((t, frame.can_id, bytes(frame.data)))
+            return False
         try:
             if frame.is_error:
                 self._on_error_frame(t, frame.can_id, frame.data)
@@ -435,6 +522,7 @@ class Pipeline:
             window_row = self.feed.push(row_values, row)
             speed = row_values[self._speed_index]
             self._update_accel(speed)
+            network = self._take_network()
             return PreparedTick(
                 t,
                 sample_t,
@@ -447,6 +535,7 @@ class Pipeline:
                 _DIRECTIONS.get(row_values[self._direction_index], Direction.NOT_AVAILABLE),
                 bus_fault,
                 ood,
+                network,
             )
         self.reset_inputs()
         return PreparedTick(
@@ -460,7 +549,15 @@ class Pipeline:
             0.0,
             Direction.NOT_AVAILABLE,
             bus_fault,
+            network=self._take_network(),
         )
+
+    def _take_network(self) -> tuple[tuple[float, int, bytes], ...]:
+        """The network-management frames received for this tick (its node's input)."""
+        if not self._network_in:
+            return ()
+        frames, self._network_in = tuple(self._network_in), []
+        return frames
 
     def _guard(self, sample_t: float, row_values: list[float]) -> bool:
         """Run the input-envelope guard on one valid sample; events on entering and leaving."""
@@ -550,6 +647,16 @@ class Pipeline:
         if prepared.bus_fault:
             regen = False
             fault = fault or FaultCode.BUS_FAULT
+        network: list[tuple[int, bytes]] = []
+        may_command = True
+        node = self.node
+        if node is not None:
+            address_lost = self._run_node(node, prepared, fault, ood, network)
+            may_command = node.may_send_commands
+            if address_lost:
+                regen = False  # no RegenEnable from a gateway without its address
+                if fault is None or FAULT_DTCS.get(fault) is None:  # low_confidence, starting
+                    fault = FaultCode.ADDRESS_LOST
 
         phase = _PHASES[phase_value]
         label = _LABELS[phase_value]
@@ -588,6 +695,9 @@ class Pipeline:
             fault_label,
             recovered_kj,
         )
+        if not may_command:  # the claim does not stand: decided, not sent
+            self.counters.commands_held += 1 if engine is None else 2
+            return TickResult(decision, None, None, tuple(network))
         commands = self.commands
         frame = commands.phase_command(
             prepared.t,
@@ -599,7 +709,62 @@ class Pipeline:
             recovered_kj,
         )
         engine_frame = commands.engine_request(prepared.t, engine) if engine is not None else None
+        if network:
+            return TickResult(decision, frame, engine_frame, tuple(network))
         return TickResult(decision, frame, engine_frame)
+
+    def _run_node(
+        self,
+        node: J1939Node,
+        prepared: PreparedTick,
+        fault: FaultCode | None,
+        ood: bool,
+        out: list[tuple[int, bytes]],
+    ) -> bool:
+        """The node's part of a tick at prepared.t: start (the first tick), the frames kept
+        for it, the tick's faults (DM1), its timers; its frames go to `out`. True while the
+        node does not hold its preferred address (FaultCode.ADDRESS_LOST)."""
+        t = prepared.t
+        sent = len(out)
+        now = self._node_t
+        if not self._node_started:
+            self._node_started = True
+            out += node.start(t)
+            now = t
+        for frame_t, can_id, data in prepared.network:
+            # the node's clock never goes back within a tick: a frame stamped before the
+            # node's last call (a late or an early tick's frame) is taken at that time
+            now = min(max(frame_t, now), t)
+            try:
+                out += node.on_frame(now, can_id, data)
+            except Exception as exc:  # one odd frame must never take the gateway down
+                self.node_events.append(
+                    Event(now, "j1939_frame_error", {"error": f"{type(exc).__name__}: {exc}"})
+                )
+        faults = set()
+        if fault is not None and fault is not FaultCode.ADDRESS_LOST and FAULT_DTCS.get(fault):
+            faults.add(fault)
+        if prepared.bus_fault:
+            faults.add(FaultCode.BUS_FAULT)
+        if ood:
+            faults.add(FaultCode.OUT_OF_DISTRIBUTION)
+        given = frozenset(faults)
+        if given != self._node_faults:
+            self._node_faults = given
+            out += node.set_faults(t, given)
+        out += node.poll(t)
+        self._node_t = t
+        self.counters.network_out += len(out) - sent
+        address = node.address
+        if address is not None and address != self.commands.source_address:
+            self.commands.set_source(address)  # commands follow the node to its new address
+        events = node.events()
+        if events:
+            kinds = self.counters.network_events
+            for event in events:
+                kinds[event.kind.value] = kinds.get(event.kind.value, 0) + 1
+                self.node_events.append(node_event(event))
+        return FaultCode.ADDRESS_LOST in node.active_faults
 
     def _update_accel(self, speed_kmh: float) -> None:
         if self._speed_filtered is None:
@@ -610,21 +775,52 @@ class Pipeline:
         self._speed_filtered = previous + self._accel_alpha * (speed_kmh - previous)
         self._accel = (self._speed_filtered - previous) / 3.6 / self.period
 
-    def safe_command(self) -> tuple[int, bytes]:
-        """Phase unknown, RegenEnable 0: the last word before the gateway goes quiet."""
+    def safe_command(self) -> tuple[int, bytes] | None:
+        """Phase unknown, RegenEnable 0: the last word before the gateway goes quiet; None
+        when the J1939 node's claim does not stand (no command from an address not held)."""
+        if self.node is not None and not self.node.may_send_commands:
+            return None
         return self.commands.safe_command(self._now)
 
     def safe_engine_command(self) -> tuple[int, bytes] | None:
-        """TSC1 override off: the engine's own governor again; None when TSC1 is off."""
+        """TSC1 override off: the engine's own governor again; None when TSC1 is off (or the
+        node's claim does not stand)."""
         if self.engine_request is None:
+            return None
+        if self.node is not None and not self.node.may_send_commands:
             return None
         self.engine_request.reset()
         return self.commands.engine_request(self._now, OVERRIDE_OFF)
 
     def may_send(self, can_id: int) -> bool:
-        """The gateway sends only its own DBC messages, with its own source address."""
-        return self.commands.may_send(can_id)
+        """The gateway sends only its own DBC messages, with its own source address (while
+        its J1939 node holds that address), and its node's frames (may_send_network)."""
+        if self.commands.may_send(can_id):
+            return self.node is None or self.node.may_send_commands
+        return self.may_send_network(can_id)
+
+    def may_send_network(self, can_id: int) -> bool:
+        """A frame of the J1939 node: network management, identification, DM1/DM2, from the
+        node's address or (Cannot Claim) the null address."""
+        node = self.node
+        if node is None or not 0 <= can_id < (1 << 29):
+            return False
+        pgn = (can_id >> 8) & 0x3FFFF
+        if ((pgn >> 8) & 0xFF) < 240:
+            pgn &= 0x3FF00
+        source = can_id & 0xFF
+        if pgn not in NODE_TX_PGNS:
+            return False
+        if source == NULL_ADDRESS:
+            return pgn == Pgn.ADDRESS_CLAIMED
+        return source == node.address
 
     def drain_events(self) -> list[Event]:
+        """The events since the last call, by time. The node's events (made in decide) and
+        the others (mostly made in prepare, which in a replay batch runs ahead of decide)
+        are queued apart and merged here, so both replay engines give the same order."""
         events, self.events = self.events, []
-        return events
+        if not self.node_events:
+            return events
+        node_events, self.node_events = self.node_events, []
+        return list(heapq.merge(events, node_events, key=lambda e: e.t))

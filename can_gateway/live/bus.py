@@ -13,6 +13,7 @@ decided here, so the service's reconnect logic reads as policy.
 from __future__ import annotations
 
 import errno
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, Protocol
 
 from can_gateway.core.contracts import FrameCodec
@@ -49,11 +50,24 @@ class BusConfigError(ValueError):
     """The bus settings cannot work (unknown interface, bad option); one line."""
 
 
+# The data page and PDU format of a J1939 identifier: a network-management PGN to any
+# destination from any source.
+PDU_FORMAT_MASK = 0x03FF0000
+
+
 def acceptance_filters(
-    codec: FrameCodec, message_names: tuple[str, ...], source_addresses: tuple[int, ...] = ()
+    codec: FrameCodec,
+    message_names: tuple[str, ...],
+    source_addresses: tuple[int, ...] = (),
+    network_pgns: Iterable[int] = (),
 ) -> list[dict[str, Any]]:
-    """python-can filters for the input messages: by PGN, or by PGN and each allowed source address."""
-    filters: list[dict[str, Any]] = []
+    """python-can filters for the input messages: by PGN, or by PGN and each allowed source
+    address; and for the J1939 node's `network_pgns` (Address Claimed, Request, ...) from any
+    source to any destination."""
+    filters: list[dict[str, Any]] = [
+        {"can_id": (pgn << 8) & PDU_FORMAT_MASK, "can_mask": PDU_FORMAT_MASK, "extended": True}
+        for pgn in sorted(network_pgns)
+    ]
     for name in message_names:
         frame_id = codec.frame_id(name)
         if source_addresses:

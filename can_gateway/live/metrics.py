@@ -83,6 +83,37 @@ class Metrics:
             "Estimated energy recovered in the current Y cycle",
             registry=r,
         )
+        self.commands_held = Counter(
+            "can_gateway_commands_held",
+            "GW_PhaseCommand/TSC1 frames decided but not sent: the J1939 claim did not stand",
+            registry=r,
+        )
+        self.network_frames_in = Counter(
+            "can_gateway_j1939_frames_in",
+            "J1939 network-management frames received (Address Claimed, Request, ...)",
+            registry=r,
+        )
+        self.network_frames_out = Counter(
+            "can_gateway_j1939_frames_out",
+            "Frames the J1939 node sent (Address Claimed, answers, NACK, DM1, BAM)",
+            registry=r,
+        )
+        self.network_events = Counter(
+            "can_gateway_j1939_events",
+            "J1939 node events, by kind (claiming, claim_stands, address_lost, ...)",
+            ["kind"],
+            registry=r,
+        )
+        self.j1939_address = Gauge(
+            "can_gateway_j1939_address",
+            "The J1939 address the gateway holds or claims (-1: none)",
+            registry=r,
+        )
+        self.j1939_claimed = Gauge(
+            "can_gateway_j1939_claimed",
+            "1 while the gateway's address claim stands (commands may go out)",
+            registry=r,
+        )
         self._seen: dict[str, int] = {}
         self._phase: str | None = None
         self._phase_since = 0.0
@@ -108,6 +139,16 @@ class Metrics:
         for fault, n in c.fault_ticks.items():
             self.decision_faults.labels(fault).inc(self._delta(f"fault.{fault}", n))
         self.out_of_distribution.set(1 if getattr(pipeline, "ood_active", False) else 0)
+        self.commands_held.inc(self._delta("commands_held", getattr(c, "commands_held", 0)))
+        self.network_frames_in.inc(self._delta("network_in", getattr(c, "network_in", 0)))
+        self.network_frames_out.inc(self._delta("network_out", getattr(c, "network_out", 0)))
+        for kind, n in getattr(c, "network_events", {}).items():
+            self.network_events.labels(kind).inc(self._delta(f"j1939.{kind}", n))
+        node = getattr(pipeline, "node", None)
+        if node is not None:
+            address = node.address
+            self.j1939_address.set(-1 if address is None else address)
+            self.j1939_claimed.set(1 if node.may_send_commands else 0)
         account = getattr(pipeline, "regen_account", None)
         if account is not None:
             self.recovered_energy.set(account.total_energy_j)

@@ -36,7 +36,7 @@ from typing import Any
 
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Frame
-from can_gateway.gateway.pipeline import Pipeline, TickResult
+from can_gateway.gateway.pipeline import NETWORK_PGNS, Pipeline, TickResult
 from can_gateway.gateway.ticks import TickDriver
 from can_gateway.live import bus as busmod
 
@@ -104,6 +104,7 @@ class GatewayService:
             pipeline.codec,
             pipeline.machine_messages,
             settings.bus.source_addresses,
+            NETWORK_PGNS if pipeline.node is not None else (),
         )
         self._bus_factory = (
             bus_factory
@@ -187,12 +188,13 @@ class GatewayService:
         if self._notify is not None:
             self._notify.stopping("gateway stopping")
         if self.bus is not None:
-            can_id, data = self.pipeline.safe_command()
-            sent = self._send(can_id, data)
+            safe = self.pipeline.safe_command()
+            sent = safe is not None and self._send(*safe)
             self.log.info(
                 "safe command sent" if sent else "safe command not sent",
                 phase="unknown",
                 regen=False,
+                **({} if safe is not None else {"reason": "no J1939 address held"}),
             )
             engine = self.pipeline.safe_engine_command()
             if engine is not None:  # the very last frame: the engine's own governor again
@@ -442,6 +444,8 @@ class GatewayService:
         stale_before = self.clock() - self.settings.gateway.settle_s - pipeline.period
         stale_before -= pipeline.decision_lag_s
         for i, result in enumerate(results):
+            for can_id, data in result.network:  # the J1939 node's frames: never stale
+                self._send(can_id, data)
             if result.command is not None:
                 if i == newest or result.decision.t >= stale_before:
                     self._send(*result.command)

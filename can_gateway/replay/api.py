@@ -50,6 +50,7 @@ class ReplayStats:
     decisions: int = 0
     commands: int = 0  # GW_PhaseCommand frames
     engine_commands: int = 0  # TSC1 frames (each right after its tick's GW_PhaseCommand)
+    network: int = 0  # the J1939 node's frames (Address Claimed, answers, DM1), before them
     first_t: float | None = None
     last_t: float | None = None
     wall_s: float = 0.0
@@ -139,6 +140,11 @@ class ResultSink:
             if on_decision is not None:
                 on_decision(r.decision)
             sent_t = round(r.decision.t + self.lag_s, 6)  # its tick
+            if r.network:  # the J1939 node's frames of the tick, before its command
+                stats.network += len(r.network)
+                if on_command is not None:
+                    for can_id, data in r.network:
+                        on_command(sent_t, can_id, data)
             if r.command is not None:
                 stats.commands += 1
                 if on_command is not None:

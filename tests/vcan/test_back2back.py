@@ -101,13 +101,14 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
 
     received: list[Frame] = []
     live: list[dict] = []
+    held: list[bool] = []  # the tick sent no command: the J1939 claim did not stand yet
     service = GatewayService(
         bus_settings,
         build_pipeline(bus_settings, model_path),
         log=configure_logging("warning", "json", io.StringIO()),
         handle_signals=False,
         recorder=received.append,
-        on_tick=lambda r: live.append(r.decision),
+        on_tick=lambda r: (live.append(r.decision), held.append(r.command is None)),
     )
     start_tick: list[float] = []
     ready = threading.Event()
@@ -176,11 +177,17 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
     assert up_to_last_frame - 2 <= len(replayed) <= len(live)
     assert live[: len(replayed)] == replayed
 
-    # What a third party on the bus reads: one protected command per tick, then the safe one;
-    # after a hold-up of the (emulated) host, the owed ticks' stale commands are not sent
-    # (counted), and the E2E counter jumps over them.
+    # What a third party on the bus reads: the gateway's J1939 Address Claimed first; no
+    # command in the first ticks until the claim stands (250 ms), then one protected command
+    # per tick, then the safe one; after a hold-up of the (emulated) host, the owed ticks'
+    # stale commands are not sent (counted), and the E2E counter jumps over them.
+    ours = [m for m in sent if m.arbitration_id & 0xFF == 0x80]
+    assert ours[0].arbitration_id == 0x18EEFF80
     commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) == codec.pgn("GW_PhaseCommand")]
-    assert len(commands) + service.stale_skipped == len(live) + 1
+    assert commands[0].timestamp - ours[0].timestamp >= 0.25
+    n_held = sum(held)
+    assert n_held >= 13 and held[:n_held] == [True] * n_held  # the claim's ticks, first
+    assert len(commands) + service.stale_skipped == len(live) - n_held + 1
     decoded = [codec.decode(m.arbitration_id, bytes(m.data)) for m in commands]
     assert all(isinstance(d, Decoded) for d in decoded)
     counters = [d.counter for d in decoded if isinstance(d, Decoded)]
@@ -189,13 +196,14 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
     # a step of 0 between frames 100 ms or more apart is the 4-bit counter wrapping over 15
     # skipped commands (a frame after a stall leaves late, so 16 ticks may take < 320 ms)
     steps = [n + 16 if n == 0 and g >= 5 * 0.02 else n for n, g in zip(steps, gaps, strict=True)]
-    assert all(n >= 1 for n in steps) and sum(n - 1 for n in steps) <= service.stale_skipped
+    skipped = service.stale_skipped
+    assert all(n >= 1 for n in steps) and sum(n - 1 for n in steps) <= skipped
     phases = {0: "travel", 1: "loading", 2: "unloading", 3: "unknown"}
     sent_phases = [phases[int(d.values["Phase"])] for d in decoded[:-1] if isinstance(d, Decoded)]
-    live_phases = iter(d["phase"] for d in live)
+    live_phases = iter(d["phase"] for d in live[n_held:])
     assert all(p in live_phases for p in sent_phases)  # in order, a subsequence of the ticks
-    if service.stale_skipped == 0:
-        assert sent_phases == [d["phase"] for d in live]
+    if skipped == 0:
+        assert sent_phases == [d["phase"] for d in live[n_held:]]
     last = decoded[-1]
     assert isinstance(last, Decoded)
     assert last.values["Phase"] == 3 and last.values["RegenEnable"] == 0

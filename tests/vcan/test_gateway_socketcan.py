@@ -140,6 +140,16 @@ def gateway_ids(codec: Codec) -> set[int]:
     return {command_id(codec), codec.frame_id("TSC1")}
 
 
+GATEWAY_ADDRESS = 0x80  # the J1939 address it claims: its Address Claimed and DM1 too
+
+
+def from_machine(frame: LoggedFrame, codec: Codec) -> bool:
+    """Not one of the gateway's frames (its commands, or its J1939 node's from 0x80)."""
+    return frame.can_id not in gateway_ids(codec) and not (
+        frame.is_extended and frame.can_id & 0xFF == GATEWAY_ADDRESS
+    )
+
+
 def segment(scenario: Scenario, start_s: float, seconds: float, out: Path) -> tuple[Path, int]:
     """Lines of the bus log in [start, start + seconds) from its first frame; (file, frames)."""
     lines = scenario.bus_log.read_text().splitlines()
@@ -222,7 +232,7 @@ def test_live_phases_on_vcan0_equal_replay_of_the_same_log(
     dump = candump("vcan0")
     player = play(scenario.bus_log)
     finish(player, seconds)
-    frames = dump.stop(expect=len(lines), match=lambda f: f.can_id not in gateway_ids(codec))
+    frames = dump.stop(expect=len(lines), match=lambda f: from_machine(f, codec))
     gateway.assert_alive()
     # kept for a post-mortem (tests/vcan/run keeps the folder when the stage fails)
     (tmp_path / "vcan0.log").write_text(
@@ -231,7 +241,7 @@ def test_live_phases_on_vcan0_equal_replay_of_the_same_log(
         )
     )
 
-    machine = [f for f in frames if f.can_id not in gateway_ids(codec)]
+    machine = [f for f in frames if from_machine(f, codec)]
     assert len(machine) == len(lines), "candump did not see every frame canplayer sent"
     offset = machine[0].timestamp - log_t0  # wall clock of the VM minus the log's clock
     window = (machine[0].timestamp, machine[-1].timestamp)
