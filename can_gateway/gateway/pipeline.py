@@ -343,7 +343,6 @@ class Pipeline:
             else None
         )
         self._node_started = False
-        self._node_t = -math.inf  # the latest time handed to the node (never goes back)
         self._node_faults: frozenset[FaultCode] | None = None  # last handed to set_faults
         self._network_in: list[tuple[float, int, bytes]] = []
         self.node_events: list[Event] = []  # kept apart from `events`: see drain_events
@@ -726,20 +725,17 @@ class Pipeline:
         node does not hold its preferred address (FaultCode.ADDRESS_LOST)."""
         t = prepared.t
         sent = len(out)
-        now = self._node_t
         if not self._node_started:
             self._node_started = True
             out += node.start(t)
-            now = t
-        for frame_t, can_id, data in prepared.network:
-            # the node's clock never goes back within a tick: a frame stamped before the
-            # node's last call (a late or an early tick's frame) is taken at that time
-            now = min(max(frame_t, now), t)
+        # Everything at the tick's time: the frames the node sends in answer leave at this
+        # tick (live and in a replay's TX log), so its 250 ms count from when they leave.
+        for _, can_id, data in prepared.network:
             try:
-                out += node.on_frame(now, can_id, data)
+                out += node.on_frame(t, can_id, data)
             except Exception as exc:  # one odd frame must never take the gateway down
                 self.node_events.append(
-                    Event(now, "j1939_frame_error", {"error": f"{type(exc).__name__}: {exc}"})
+                    Event(t, "j1939_frame_error", {"error": f"{type(exc).__name__}: {exc}"})
                 )
         faults = set()
         if fault is not None and fault is not FaultCode.ADDRESS_LOST and FAULT_DTCS.get(fault):
@@ -753,7 +749,6 @@ class Pipeline:
             self._node_faults = given
             out += node.set_faults(t, given)
         out += node.poll(t)
-        self._node_t = t
         self.counters.network_out += len(out) - sent
         address = node.address
         if address is not None and address != self.commands.source_address:
