@@ -119,3 +119,26 @@ def test_unreadable_config_is_one_line(tmp_path, capsys):
     assert main(["check", "--config", str(bad)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "mapping.inputs" in err
+
+
+def test_own_j1939_address_colliding_with_a_machine_message_is_refused(tmp_path, capsys):
+    # WL_Hydraulics comes from 0x21 in the shipped layout: a gateway claiming 0x21 would
+    # send from a machine controller's address
+    config = tmp_path / "collide.toml"
+    config.write_text("[j1939]\npreferred_address = 0x21\n")
+    assert main(["check", "--config", str(config)]) == 1
+    problems = _problems(capsys.readouterr().out)
+    assert problems == [
+        "PROBLEM j1939: the gateway's own address 0x21 is the source address of machine "
+        "message WL_Hydraulics (0x0cff1021): set j1939.preferred_address to an address no "
+        "other node uses"
+    ]
+    # the integrator's controllers, by bus.source_addresses, and the mapping's own address
+    example = _example_copy(tmp_path, ("source_address = 0x4A", "source_address = 0x2A"))
+    assert main(["check", "--config", str(example)]) == 1
+    problems = _problems(capsys.readouterr().out)
+    assert any("own address 0x2a is in bus.source_addresses" in p for p in problems), problems
+    assert main(["check"]) == 0
+    assert "j1939: own address 0x80 is no machine message's source address" in (
+        capsys.readouterr().out
+    )

@@ -236,6 +236,8 @@ def check_mapping(settings: Settings, model: str | Path | None = None) -> list[F
         if name not in mapping.input_messages():
             problem(f"messages.{name}: carries no mapped input")
 
+    _check_own_address(settings, mapping.input_messages(), messages, ok, problem)
+
     cmd = mapping.command
     message = messages.get(cmd.message)
     if message is None:
@@ -271,6 +273,38 @@ def check_mapping(settings: Settings, model: str | Path | None = None) -> list[F
             except (MappingError, ValueError) as exc:
                 problem(f"mapping: {exc}")
     return out
+
+
+def _check_own_address(
+    settings: Settings,
+    input_messages: Any,
+    messages: dict[str, Any],
+    ok: Any,
+    problem: Any,
+) -> None:
+    """The gateway's own J1939 address (the one it claims and commands from) must be no
+    machine message's source address: two nodes would send from one address."""
+    own = settings.j1939_address()
+    found = False
+    for name in sorted(input_messages):
+        message = messages.get(name)
+        if message is None or not message.is_extended_frame:
+            continue
+        if message.frame_id & 0xFF == own:
+            found = True
+            problem(
+                f"j1939: the gateway's own address {own:#04x} is the source address of machine "
+                f"message {name} ({message.frame_id:#010x}): set j1939.preferred_address "
+                "to an address no other node uses"
+            )
+    if own in settings.bus.source_addresses:
+        found = True
+        problem(
+            f"j1939: the gateway's own address {own:#04x} is in bus.source_addresses "
+            "(a machine controller's address): set j1939.preferred_address to another"
+        )
+    if not found:
+        ok(f"j1939: own address {own:#04x} is no machine message's source address")
 
 
 def _raw_limit(sig: Any, upper: bool) -> float:
