@@ -74,6 +74,10 @@ CASES = (
     Case("damaged_sources", INPUTS / "damaged.log", config=INPUTS / "sources.toml"),
     Case("clean_loaded_forward", INPUTS / "clean.log", config=INPUTS / "loaded_forward.toml"),
     Case("asc", INPUTS / "clean.asc"),
+    # the first 48 s of clean.log with another J1939 node on the bus: Requests for Address
+    # Claimed, Software and ECU Identification, an unsupported PGN to 0x80 (NACK) and
+    # globally (silence), then a lower NAME claims 0x80 (the gateway moves to 0x81)
+    Case("contention", INPUTS / "contention.log"),
     Case(
         "integrator",
         INTEGRATOR / "bus.log",
@@ -153,6 +157,7 @@ def make_inputs() -> None:
     write_bus_log(result, INPUTS / "clean.log")
     write_truth_csv(result, INPUTS / "truth.csv")
     damage(INPUTS / "clean.log", INPUTS / "damaged.log", 1)
+    write_contention_log(INPUTS / "clean.log", INPUTS / "contention.log")
     with can.ASCWriter(str(INPUTS / "clean.asc")) as writer:
         for t, can_id, data, ext, rem, err in read_frames(INPUTS / "clean.log"):
             writer.on_message_received(
@@ -166,6 +171,44 @@ def make_inputs() -> None:
                     channel=0,
                 )
             )
+
+
+# Another node on the bus (address 0x21), what it sends into clean.log: (seconds after the
+# log's first frame, identifier, data). Its NAME for the contention (not arbitrary-address
+# capable, identity 7) is lower than the gateway's default NAME (arbitrary-address capable).
+CONTENTION_PEER = 0x21
+CONTENTION_NAME = bytes.fromhex("07000000001E0020")  # NAME 0x20001E0000000007, little-endian
+CONTENTION_FRAMES = (
+    (1.003, 0x18EEFF21, CONTENTION_NAME),  # its own Address Claimed for 0x21
+    (2.003, 0x18EAFF21, bytes.fromhex("00EE00")),  # Request (global) for Address Claimed
+    (3.003, 0x18EA8021, bytes.fromhex("DAFE00")),  # Request to 0x80: Software Identification
+    (3.503, 0x18EA8021, bytes.fromhex("C5FD00")),  # Request to 0x80: ECU Identification
+    (4.003, 0x18EA8021, bytes.fromhex("EEFE00")),  # Request to 0x80: PGN 65262, unsupported
+    (4.503, 0x18EAFF21, bytes.fromhex("EEFE00")),  # the same, global: no answer
+    (5.003, 0x18EA8021, bytes.fromhex("CAFE00")),  # Request to 0x80: DM1
+    (6.003, 0x18EEFF80, CONTENTION_NAME),  # it claims 0x80 with its lower NAME
+    (8.003, 0x18EAFF21, bytes.fromhex("00EE00")),  # Request (global) for Address Claimed
+    (9.003, 0x18EA8021, bytes.fromhex("DAFE00")),  # to 0x80, no longer the gateway's
+    (9.503, 0x18EA8121, bytes.fromhex("DAFE00")),  # to 0x81, where the gateway moved
+)
+CONTENTION_SECONDS = 48.0
+
+
+def write_contention_log(clean: Path, out: Path) -> None:
+    """clean.log's first CONTENTION_SECONDS with CONTENTION_FRAMES merged in, by time."""
+    from can_gateway.adapters.logfile import CandumpWriter, read_frames
+
+    frames = list(read_frames(clean))
+    t0 = frames[0].t
+    extra = [(round(t0 + dt, 6), can_id, data) for dt, can_id, data in CONTENTION_FRAMES]
+    merged = [(f.t, f.can_id, f.data) for f in frames if f.t - t0 < CONTENTION_SECONDS]
+    merged = sorted(merged + extra, key=lambda x: x[0])
+    writer = CandumpWriter(out)
+    try:
+        for t, can_id, data in merged:
+            writer.write(t, can_id, data)
+    finally:
+        writer.close()
 
 
 def main(argv: list[str] | None = None) -> int:
