@@ -57,6 +57,18 @@ def test_the_cases_exercise_what_they_are_for() -> None:
         decisions = (golden.ref_dir(case) / "decisions.jsonl").read_bytes()
         assert decisions.count(b"\n") > 2000, case.name
         assert b'"regen": true' in decisions, case.name  # commands worth comparing
+    # the contention case: the gateway claims 0x80, answers, NACKs, loses 0x80 to the lower
+    # NAME at +6 s and moves to 0x81; not one command from 0x80 after the loss
+    tx = (golden.REFS / "contention" / "tx.log").read_text().splitlines()
+    assert tx[0].endswith(" 18EEFF80#00000000001E00A0")  # Address Claimed first
+    assert any(" 18E8FF80#01FFFFFF21EEFE00" in line for line in tx)  # NACK of PGN 65262
+    assert any(" 1CECFF80#20" in line for line in tx)  # BAM: Software Identification
+    assert any(" 18EEFF81#" in line for line in tx)  # the claim of the new address
+    lost = next(i for i, line in enumerate(tx) if " 18EEFF81#" in line)
+    assert not any(line.split()[2].split("#")[0].endswith("80") for line in tx[lost:]), "from 0x80"
+    assert any(" 0CFF2081#" in line for line in tx[lost:])  # commands from 0x81
+    summary = (golden.REFS / "contention" / "summary.txt").read_text()
+    assert ": j1939_address_lost " in summary and ": j1939_address_changed " in summary
     tx = (golden.REFS / "clean_loaded_forward" / "tx.log").read_text()
     assert " 0C00" not in tx  # TSC1 off there: no PGN 0 frame to the engine
     assert " 0C00" in (golden.REFS / "damaged" / "tx.log").read_text()
