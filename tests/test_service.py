@@ -491,16 +491,55 @@ def test_after_a_stall_owed_ticks_are_decided_but_only_the_current_command_is_se
     assert replayed[: len(live)] == live
     # only the newest tick of the stall went out; the others are counted
     assert service.stale_skipped >= 6
-    assert service.tx_drops == {}
+    # a loaded host may also hold up the start: then the J1939 claim left late and its
+    # first 250 ms on the wire hold commands (claim_held) and the claim-stands DM1
+    assert set(service.tx_drops) <= {"claim_pending"}
+    not_sent = service.stale_skipped + service.claim_held
     counters = _command_counters(sent)  # the last one is the safe command
-    assert len(counters) - 1 == sum(with_command) - service.stale_skipped
+    assert len(counters) - 1 == sum(with_command) - not_sent
     # the E2E counter still counts every decided command (from 0): its jumps are the skipped ones
     counters = [-1, *counters]
     jumps = [(b - a - 1) % 16 for a, b in zip(counters, counters[1:], strict=False)]
-    assert sum(jumps) == service.stale_skipped and max(jumps) >= 6
+    assert sum(jumps) == not_sent and max(jumps) >= 6
     text = generate_latest(metrics.registry).decode()
     assert f"can_gateway_stale_commands_skipped_total {float(service.stale_skipped)}" in text
     assert f"stale commands skipped {service.stale_skipped}" in service.status_line()
+
+
+def test_a_claim_that_left_late_holds_the_commands_250_ms_on_the_wire(model_path):
+    """A stall between the start and the first pass of the loop: the first pass decides
+    the ticks owed, the claim stands on their clock, but its Address Claimed leaves only
+    now; no command may follow it on the bus within 250 ms."""
+    channel = f"late-claim-{uuid.uuid4().hex}"
+    settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
+    service = GatewayService(
+        settings, build_pipeline(settings, model_path), log=LOG, handle_signals=False
+    )
+    service.on_ready = lambda: time.sleep(0.4)  # 20 ticks owed at the first pass
+    listener = can.Bus(interface="virtual", channel=channel)
+    sent: list[can.Message] = []
+    notifier = can.Notifier(listener, [sent.append])
+
+    async def main() -> int:
+        asyncio.get_running_loop().call_later(1.5, service.stop)
+        return await service.run()
+
+    try:
+        assert asyncio.run(main()) == 0
+        time.sleep(0.2)
+    finally:
+        notifier.stop()
+        listener.shutdown()
+    claim_t = next(m.timestamp for m in sent if m.arbitration_id == 0x18EEFF80)
+    commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) in (0xFF20, 0)]
+    assert commands and commands[0].timestamp - claim_t >= 0.25
+    assert service.claim_held >= 1
+    # nothing but the claim in those 250 ms: the claim-stands DM1 of the owed ticks dropped
+    early = [m for m in sent if m.timestamp - claim_t < 0.25]
+    assert {m.arbitration_id for m in early} == {0x18EEFF80}
+    assert service.tx_drops == {"claim_pending": 1}
+    # the claim stood on the tick clock: the held commands were decided (counter advanced)
+    assert service.pipeline.counters.commands_held == 2 * 13
 
 
 def test_a_stop_signal_during_a_stall_comes_before_the_owed_ticks(model_path):

@@ -85,7 +85,8 @@ class Metrics:
         )
         self.commands_held = Counter(
             "can_gateway_commands_held",
-            "GW_PhaseCommand/TSC1 frames decided but not sent: the J1939 claim did not stand",
+            "GW_PhaseCommand/TSC1 frames decided but not sent: the J1939 claim did not stand "
+            "(250 ms after its Address Claimed, on the tick clock or on the wire)",
             registry=r,
         )
         self.network_frames_in = Counter(

@@ -17,6 +17,15 @@ when a newer one's command goes out; they are counted as `stale_skipped`
 (status line, metric). A stop
 signal that came during the stall is taken before the owed work.
 
+The J1939 claim's 250 ms hold on the wire too: the pipeline holds commands (and its
+node holds DM1 and answers) until 250 ms of tick time after the Address Claimed that
+opened a claim; when that frame left late (a stall before the first pass of the
+loop, or the ticks after a move decided together), the frames of the ticks after it
+would follow it within less than 250 ms. So nothing but Address Claimed leaves until
+CLAIM_WAIT_S on our clock after such an Address Claimed was sent: the commands of
+those ticks are counted in `claim_held` (and in the commands-held metric), the
+node's other frames (a DM1, an answer) as dropped, reason `claim_pending`.
+
 Ticks: tick T (on the absolute 20 ms grid, wall clock, the clock python-can
 stamps frames with) runs at T + settle_s, after every frame stamped before T
 has been applied; so the live decisions are those a replay of the received
@@ -36,6 +45,7 @@ from typing import Any
 
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Frame
+from can_gateway.core.j1939 import CLAIM_WAIT_S, Pgn
 from can_gateway.gateway.pipeline import NETWORK_PGNS, Pipeline, TickResult
 from can_gateway.gateway.ticks import TickDriver
 from can_gateway.live import bus as busmod
@@ -118,6 +128,9 @@ class GatewayService:
         self.tx_drops: dict[str, int] = {}
         self.tx_refused = 0
         self.stale_skipped = 0  # commands of owed ticks not sent: a newer tick's went instead
+        self.claim_held = 0  # commands not sent: the claim had not stood 250 ms on the wire
+        self._claim_source: int | None = None  # the address of our latest Address Claimed
+        self._claim_left = -math.inf  # our clock when the Address Claimed opening it left
         self.restamped = 0
         self.reconnects = 0
         self.bus: Any | None = None
@@ -210,6 +223,7 @@ class GatewayService:
             "gateway stopped",
             ticks=self.pipeline.counters.ticks,
             stale_commands_skipped=self.stale_skipped,
+            claim_commands_held=self.claim_held,
             queue_drops=self.queue_drops,
             tx_drops=sum(self.tx_drops.values()),
         )
@@ -445,9 +459,18 @@ class GatewayService:
         stale_before -= pipeline.decision_lag_s
         for i, result in enumerate(results):
             for can_id, data in result.network:  # the J1939 node's frames: never stale
-                self._send(can_id, data)
+                claim = (can_id >> 8) & 0x3FF00 == Pgn.ADDRESS_CLAIMED
+                if not claim and self._claim_pending():
+                    self._drop("claim_pending")  # a DM1 or an answer: not before 250 ms
+                elif self._send(can_id, data) and claim:
+                    self._claim_sent(can_id & 0xFF)
             if result.command is not None:
-                if i == newest or result.decision.t >= stale_before:
+                if self._claim_pending():
+                    # the claim stands on the tick clock but its Address Claimed left late
+                    self.claim_held += 1
+                    if self.metrics is not None:
+                        self.metrics.commands_held.inc(1 if result.engine_command is None else 2)
+                elif i == newest or result.decision.t >= stale_before:
                     self._send(*result.command)
                     if result.engine_command is not None:
                         self._send(*result.engine_command)
@@ -462,6 +485,19 @@ class GatewayService:
         self.last_progress = time.monotonic()
         for event in self.pipeline.drain_events():
             self.log.warning(event.name, t=round(event.t, 3), **event.detail)
+
+    def _claim_pending(self) -> bool:
+        """Less than CLAIM_WAIT_S on our clock since our Address Claimed for a new address
+        left: nothing but Address Claimed may follow it yet."""
+        return self.clock() < self._claim_left + CLAIM_WAIT_S
+
+    def _claim_sent(self, source: int) -> None:
+        """Our Address Claimed from `source` left: a new address (the first claim, a move)
+        opens a claim, whose 250 ms count from now on the wire; the same address again (an
+        answer to a Request, a contention won) does not."""
+        if source != self._claim_source:
+            self._claim_source = source
+            self._claim_left = self.clock()
 
     def _drop(self, reason: str) -> None:
         self.tx_drops[reason] = self.tx_drops.get(reason, 0) + 1

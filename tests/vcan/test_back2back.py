@@ -187,7 +187,7 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
     assert commands[0].timestamp - ours[0].timestamp >= 0.25
     n_held = sum(held)
     assert n_held >= 13 and held[:n_held] == [True] * n_held  # the claim's ticks, first
-    assert len(commands) + service.stale_skipped == len(live) - n_held + 1
+    assert len(commands) + service.stale_skipped + service.claim_held == len(live) - n_held + 1
     decoded = [codec.decode(m.arbitration_id, bytes(m.data)) for m in commands]
     assert all(isinstance(d, Decoded) for d in decoded)
     counters = [d.counter for d in decoded if isinstance(d, Decoded)]
@@ -196,7 +196,7 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
     # a step of 0 between frames 100 ms or more apart is the 4-bit counter wrapping over 15
     # skipped commands (a frame after a stall leaves late, so 16 ticks may take < 320 ms)
     steps = [n + 16 if n == 0 and g >= 5 * 0.02 else n for n, g in zip(steps, gaps, strict=True)]
-    skipped = service.stale_skipped
+    skipped = service.stale_skipped + service.claim_held
     assert all(n >= 1 for n in steps) and sum(n - 1 for n in steps) <= skipped
     phases = {0: "travel", 1: "loading", 2: "unloading", 3: "unknown"}
     sent_phases = [phases[int(d.values["Phase"])] for d in decoded[:-1] if isinstance(d, Decoded)]
