@@ -159,6 +159,24 @@ class Candump:
     def frames(self) -> list[LoggedFrame]:
         return [LoggedFrame.parse(line) for line in list(self._lines)]
 
+    def wait_for(
+        self, match: Callable[[LoggedFrame], bool], timeout: float, what: str, after: int = 0
+    ) -> tuple[int, LoggedFrame]:
+        """The first frame from line `after` on that `match` accepts, and the line after it;
+        reads each line once (a capture of minutes stays cheap to poll)."""
+        i = after
+        deadline = time.monotonic() + timeout
+        while True:
+            lines = self._lines
+            while i < len(lines):
+                frame = LoggedFrame.parse(lines[i])
+                i += 1
+                if match(frame):
+                    return i, frame
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+            time.sleep(0.05)
+
     def stop(
         self,
         expect: int | None = None,

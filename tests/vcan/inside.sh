@@ -15,7 +15,8 @@ stamp() { echo "[guest +$(( $(date +%s) - T0 )) s] $*"; }
 T0=$(date +%s)
 stamp "kernel $(uname -r) up"
 # Debian's package has no modules.dep; the harness ran depmod under KERNEL_DIR.
-for module in can can-raw vcan can-gw; do
+# can-j1939: the kernel's J1939 stack, for can-utils' j1939acd (test_j1939_socketcan.py)
+for module in can can-raw vcan can-gw can-j1939; do
     modprobe -d "$KERNEL_DIR" "$module" || { echo "modprobe $module failed"; exit 90; }
 done
 for link in vcan0 vcan1; do

@@ -5,8 +5,9 @@ emulated VM it would take minutes. `tests/vcan/run` calls it before booting:
 
 DIR then holds a simulated bus log (one Y cycle), the model the live gateway
 runs, the decisions and commands of `can-gateway replay` over that log, and
-the tiny test model. The tests read DIR from $VCAN_DATA and call
-prepare() themselves when it is not set.
+the tiny test model; for the J1939 tests the tiny model with an input envelope
+(fitted on the simulated log) and a log that leaves that envelope. The tests read
+DIR from $VCAN_DATA and call prepare() themselves when it is not set.
 """
 
 from __future__ import annotations
@@ -40,11 +41,17 @@ class Scenario:
     tiny_model: Path
     replay_decisions: Path  # JSON Lines
     replay_commands: Path  # candump -L, log clock
+    envelope_model: Path  # the tiny model with an input envelope (out-of-distribution guard)
+    ood_log: Path  # candump -L: OOD_NORMAL_S inside the envelope, then OOD_FOREIGN_S outside
 
     @classmethod
     def load(cls, directory: Path) -> Scenario:
         meta = json.loads((directory / "scenario.json").read_text())
         return cls(directory=directory, **{k: directory / v for k, v in meta.items()})
+
+
+OOD_NORMAL_S = 4.0
+OOD_FOREIGN_S = 6.0
 
 
 def _cli(*args: str) -> None:
@@ -76,7 +83,10 @@ def prepare(directory: Path) -> Scenario:
         str(directory / "replay_tx.log"),
         "--quiet",
     )
+    _envelope_inputs(directory, tiny)
     meta = {
+        "envelope_model": "tiny_envelope.onnx",
+        "ood_log": "ood.log",
         "bus_log": "sim/bus.log",
         "model": model.name,
         "settings": "vcan.toml",
@@ -86,6 +96,38 @@ def prepare(directory: Path) -> Scenario:
     }
     (directory / "scenario.json").write_text(json.dumps(meta, indent=1))
     return Scenario.load(directory)
+
+
+def _envelope_inputs(directory: Path, tiny: Path) -> None:
+    """The tiny model again, its sidecar with an input envelope fitted on the simulated
+    log's signals; and a log of those signals, then the same with the pressures tripled
+    (plausible values the model never saw: out of distribution)."""
+    import shutil
+
+    import numpy as np
+    from gateway_fixtures import frames_from_signals
+
+    from can_gateway.codec.dbc import Codec
+    from can_gateway.core.ood import PRESSURE_SIGNALS, fit_envelope
+    from can_gateway.core.signals import INPUT_SIGNALS
+
+    truth = np.genfromtxt(directory / "sim" / "truth.csv", delimiter=",", names=True)
+    signals = np.column_stack([truth[name] for name in INPUT_SIGNALS]).astype(float)
+    model = directory / "tiny_envelope.onnx"
+    shutil.copyfile(tiny, model)
+    sidecar = json.loads(tiny.with_name(tiny.name + ".json").read_text())
+    sidecar["input_envelope"] = fit_envelope(signals, source="tests/vcan simulated log")
+    model.with_name(model.name + ".json").write_text(json.dumps(sidecar))
+    n_normal, n_foreign = int(OOD_NORMAL_S / 0.02), int(OOD_FOREIGN_S / 0.02)
+    foreign = signals[n_normal : n_normal + n_foreign].copy()
+    pressures = [INPUT_SIGNALS.index(n) for n in PRESSURE_SIGNALS]
+    foreign[:, pressures] *= 3.0
+    limits = np.array([400.0, 50.0, 3.0, 500.0, 400.0])  # inside the DBC's ranges
+    foreign = np.clip(foreign, -limits, limits)
+    frames = frames_from_signals(Codec(), np.vstack([signals[:n_normal], foreign]), 100.0)
+    (directory / "ood.log").write_text(
+        "".join(f"({f.t:.6f}) can0 {f.can_id:08X}#{f.data.hex().upper()}\n" for f in frames)
+    )
 
 
 if __name__ == "__main__":
