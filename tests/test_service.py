@@ -12,7 +12,7 @@ from pathlib import Path
 
 import can
 import pytest
-from gateway_fixtures import cycle_signals, make_tiny_model
+from gateway_fixtures import claim, cycle_signals, make_tiny_model
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
@@ -139,8 +139,15 @@ def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
     assert replayed[: len(live)] == live
 
     commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) == 0xFF20]
-    # every tick's command, plus the final safe one; minus those a host stall made stale
-    assert len(commands) + service.stale_skipped >= len(live)
+    # the gateway's first frame is its J1939 Address Claimed; the 13 ticks until the claim
+    # stands (250 ms) are decided and send no command
+    ours = [m for m in sent if m.arbitration_id & 0xFF == 0x80]
+    assert ours[0].arbitration_id == 0x18EEFF80
+    held = service.pipeline.counters.commands_held // 2
+    assert held == 13
+    # every tick's command once the claim stands, plus the final safe one; minus those a
+    # host stall made stale
+    assert len(commands) + service.stale_skipped + held >= len(live)
     assert all(e2e.checksum_ok(0xFF20, bytes(m.data)) for m in commands)
     last = (
         Codec()
@@ -248,6 +255,10 @@ def test_only_the_gateways_own_messages_leave(model_path):
     )
     service.bus = bus
     codec = Codec()
+    service._send(codec.frame_id("GW_PhaseCommand", 0x80), bytes(8))
+    assert bus.sent == [] and service.tx_refused == 1  # not before the J1939 claim stands
+    claim(service.pipeline)
+    service.tx_refused = 0
     for message in codec.db.messages:
         for sa in (0x00, 0x03, 0x21, 0x80, 0xFE):
             can_id = (message.frame_id & ~0xFF) | sa
@@ -480,16 +491,55 @@ def test_after_a_stall_owed_ticks_are_decided_but_only_the_current_command_is_se
     assert replayed[: len(live)] == live
     # only the newest tick of the stall went out; the others are counted
     assert service.stale_skipped >= 6
-    assert service.tx_drops == {}
+    # a loaded host may also hold up the start: then the J1939 claim left late and its
+    # first 250 ms on the wire hold commands (claim_held) and the claim-stands DM1
+    assert set(service.tx_drops) <= {"claim_pending"}
+    not_sent = service.stale_skipped + service.claim_held
     counters = _command_counters(sent)  # the last one is the safe command
-    assert len(counters) - 1 == sum(with_command) - service.stale_skipped
+    assert len(counters) - 1 == sum(with_command) - not_sent
     # the E2E counter still counts every decided command (from 0): its jumps are the skipped ones
     counters = [-1, *counters]
     jumps = [(b - a - 1) % 16 for a, b in zip(counters, counters[1:], strict=False)]
-    assert sum(jumps) == service.stale_skipped and max(jumps) >= 6
+    assert sum(jumps) == not_sent and max(jumps) >= 6
     text = generate_latest(metrics.registry).decode()
     assert f"can_gateway_stale_commands_skipped_total {float(service.stale_skipped)}" in text
     assert f"stale commands skipped {service.stale_skipped}" in service.status_line()
+
+
+def test_a_claim_that_left_late_holds_the_commands_250_ms_on_the_wire(model_path):
+    """A stall between the start and the first pass of the loop: the first pass decides
+    the ticks owed, the claim stands on their clock, but its Address Claimed leaves only
+    now; no command may follow it on the bus within 250 ms."""
+    channel = f"late-claim-{uuid.uuid4().hex}"
+    settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
+    service = GatewayService(
+        settings, build_pipeline(settings, model_path), log=LOG, handle_signals=False
+    )
+    service.on_ready = lambda: time.sleep(0.4)  # 20 ticks owed at the first pass
+    listener = can.Bus(interface="virtual", channel=channel)
+    sent: list[can.Message] = []
+    notifier = can.Notifier(listener, [sent.append])
+
+    async def main() -> int:
+        asyncio.get_running_loop().call_later(1.5, service.stop)
+        return await service.run()
+
+    try:
+        assert asyncio.run(main()) == 0
+        time.sleep(0.2)
+    finally:
+        notifier.stop()
+        listener.shutdown()
+    claim_t = next(m.timestamp for m in sent if m.arbitration_id == 0x18EEFF80)
+    commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) in (0xFF20, 0)]
+    assert commands and commands[0].timestamp - claim_t >= 0.25
+    assert service.claim_held >= 1
+    # nothing but the claim in those 250 ms: the claim-stands DM1 of the owed ticks dropped
+    early = [m for m in sent if m.timestamp - claim_t < 0.25]
+    assert {m.arbitration_id for m in early} == {0x18EEFF80}
+    assert service.tx_drops == {"claim_pending": 1}
+    # the claim stood on the tick clock: the held commands were decided (counter advanced)
+    assert service.pipeline.counters.commands_held == 2 * 13
 
 
 def test_a_stop_signal_during_a_stall_comes_before_the_owed_ticks(model_path):
@@ -530,7 +580,8 @@ def test_a_stop_signal_during_a_stall_comes_before_the_owed_ticks(model_path):
     # nothing was decided after the stall: the stop came first
     assert len(decided_at) == marks["ticks"]
     assert all(t < marks["stall"] for t in decided_at)
-    assert _command_counters(sent)[-1] == len(decided_at) % 16  # the safe command came next
+    # the safe command came next (the first 13 ticks sent none: the J1939 claim)
+    assert _command_counters(sent)[-1] == (len(decided_at) - 13) % 16
     db = Codec().db
     # the safe command, then TSC1 with the override off, are the last frames
     assert sent[-1].arbitration_id == 0x0C000080
