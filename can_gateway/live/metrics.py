@@ -7,7 +7,10 @@ inference hook feeds the latency histogram.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from can_gateway.gateway.pipeline import Pipeline
 
 
 class Metrics:
@@ -127,7 +130,7 @@ class Metrics:
         self._seen[key] = value
         return max(0, value - previous)
 
-    def sync(self, pipeline: Any, queue_drops: int = 0) -> None:
+    def sync(self, pipeline: Pipeline, queue_drops: int = 0) -> None:
         """Copy the pipeline's counters (monotonic) as increments."""
         c = pipeline.counters
         self.frames_in.inc(self._delta("frames_in", c.frames_in))
@@ -139,21 +142,20 @@ class Metrics:
             self.decisions.labels(phase).inc(self._delta(f"phase.{phase}", n))
         for fault, n in c.fault_ticks.items():
             self.decision_faults.labels(fault).inc(self._delta(f"fault.{fault}", n))
-        self.out_of_distribution.set(1 if getattr(pipeline, "ood_active", False) else 0)
-        self.commands_held.inc(self._delta("commands_held", getattr(c, "commands_held", 0)))
-        self.network_frames_in.inc(self._delta("network_in", getattr(c, "network_in", 0)))
-        self.network_frames_out.inc(self._delta("network_out", getattr(c, "network_out", 0)))
-        for kind, n in getattr(c, "network_events", {}).items():
+        self.out_of_distribution.set(1 if pipeline.ood_active else 0)
+        self.commands_held.inc(self._delta("commands_held", c.commands_held))
+        self.network_frames_in.inc(self._delta("network_in", c.network_in))
+        self.network_frames_out.inc(self._delta("network_out", c.network_out))
+        for kind, n in c.network_events.items():
             self.network_events.labels(kind).inc(self._delta(f"j1939.{kind}", n))
-        node = getattr(pipeline, "node", None)
+        node = pipeline.node
         if node is not None:
             address = node.address
             self.j1939_address.set(-1 if address is None else address)
             self.j1939_claimed.set(1 if node.may_send_commands else 0)
-        account = getattr(pipeline, "regen_account", None)
-        if account is not None:
-            self.recovered_energy.set(account.total_energy_j)
-            self.recovered_energy_cycle.set(account.cycle_energy_j)
+        account = pipeline.regen_account
+        self.recovered_energy.set(account.total_energy_j)
+        self.recovered_energy_cycle.set(account.cycle_energy_j)
 
     def on_decision(self, t: float, phase: str) -> None:
         if phase != self._phase:
