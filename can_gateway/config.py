@@ -196,20 +196,11 @@ class J1939Settings(_Section):
         return _j1939_text(value)
 
     def to_name(self) -> Name:
-        """The 64-bit NAME these settings describe."""
-        from can_gateway.core.j1939 import Name
+        """The 64-bit NAME these settings describe (the NAME's fields are settings of the
+        same names; the reserved bit stays 0)."""
+        from can_gateway.core.j1939 import NAME_LAYOUT, Name
 
-        return Name(
-            identity_number=self.identity_number,
-            manufacturer_code=self.manufacturer_code,
-            ecu_instance=self.ecu_instance,
-            function_instance=self.function_instance,
-            function=self.function,
-            vehicle_system=self.vehicle_system,
-            vehicle_system_instance=self.vehicle_system_instance,
-            industry_group=self.industry_group,
-            arbitrary_address_capable=self.arbitrary_address_capable,
-        )
+        return Name(**{key: getattr(self, key) for key, _, _ in NAME_LAYOUT if key != "reserved"})
 
 
 class EngineSettings(_Section):

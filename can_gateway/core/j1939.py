@@ -240,18 +240,8 @@ class Name:
     def from_int(cls, value: int) -> Name:
         _check_range("NAME", value, 0, (1 << 64) - 1)
         fields = {f: (value >> shift) & ((1 << width) - 1) for f, shift, width in NAME_LAYOUT}
-        return cls(
-            identity_number=fields["identity_number"],
-            manufacturer_code=fields["manufacturer_code"],
-            ecu_instance=fields["ecu_instance"],
-            function_instance=fields["function_instance"],
-            function=fields["function"],
-            reserved=fields["reserved"],
-            vehicle_system=fields["vehicle_system"],
-            vehicle_system_instance=fields["vehicle_system_instance"],
-            industry_group=fields["industry_group"],
-            arbitrary_address_capable=bool(fields["arbitrary_address_capable"]),
-        )
+        capable = bool(fields.pop("arbitrary_address_capable"))
+        return cls(**fields, arbitrary_address_capable=capable)
 
     def to_bytes(self) -> bytes:
         """The 8 data bytes of Address Claimed: the NAME little-endian."""
