@@ -133,6 +133,9 @@ def account(t, phase, regen, speed, speed_given, limit, limit_given, rpm, rpm_gi
 """
 
 
+INPUTS = ("t", "phase", "regen", "speed", "speed_given", "limit", "limit_given", "rpm", "rpm_given")
+
+
 def kernel_params() -> np.ndarray:
     s = LOADER_SHAFT
     p = PAPER_MACHINE
@@ -224,20 +227,7 @@ def run_kernel_lists(fn, x: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarr
     fin = [0.0] * n
     state = new_state().tolist()
     params = kernel_params().tolist()
-    args = [
-        x[k].tolist()
-        for k in (
-            "t",
-            "phase",
-            "regen",
-            "speed",
-            "speed_given",
-            "limit",
-            "limit_given",
-            "rpm",
-            "rpm_given",
-        )
-    ]
+    args = [x[k].tolist() for k in INPUTS]
     start = time.perf_counter()
     fn(*args, state, params, cyc, fin)
     wall = time.perf_counter() - start
@@ -252,20 +242,7 @@ def run_kernel(
     fin = np.empty(n)
     state = new_state()
     params = kernel_params()
-    args = [
-        x[k]
-        for k in (
-            "t",
-            "phase",
-            "regen",
-            "speed",
-            "speed_given",
-            "limit",
-            "limit_given",
-            "rpm",
-            "rpm_given",
-        )
-    ]
+    args = [x[k] for k in INPUTS]
     start = time.perf_counter()
     if per_call:
         views = [[a[i : i + 1] for a in args] for i in range(n)]

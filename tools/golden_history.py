@@ -54,22 +54,16 @@ def check(commit: str, scratch: Path) -> tuple[bool | None, str]:
         return None, "no golden logs at this commit (a branch that began before them)"
     before = {p: p.read_bytes() for p in golden.rglob("*") if p.is_file()}
     env = dict(os.environ, PYTHONPATH=str(tree))
-    where = subprocess.run(
-        [sys.executable, "-c", "import can_gateway; print(can_gateway.__file__)"],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
+
+    def python(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, *args], cwd=tree, env=env, capture_output=True, text=True
+        )
+
+    where = python("-c", "import can_gateway; print(can_gateway.__file__)").stdout.strip()
     if not where.startswith(str(tree)):  # an installed copy would shadow the commit's code
         return False, f"imports can_gateway from {where or '?'}, not from the commit"
-    run = subprocess.run(
-        [sys.executable, "tests/golden/golden.py", "--update-refs"],
-        cwd=tree,
-        env=env,
-        capture_output=True,
-        text=True,
-    )
+    run = python("tests/golden/golden.py", "--update-refs")
     if run.returncode != 0:
         lines = (run.stdout + run.stderr).strip().splitlines() or ["(no output)"]
         return False, f"golden.py failed: {lines[-1]}"
