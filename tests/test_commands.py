@@ -125,6 +125,36 @@ def test_the_gateway_may_send_only_its_own_messages_from_its_own_address(codec_k
     assert not encoder.may_send((tsc1 & ~0xFF00) | (0x05 << 8))
 
 
+@CODECS
+@pytest.mark.parametrize("tsc1", [True, False])
+def test_a_new_source_address_moves_every_identifier_and_what_may_be_sent(codec_kind, tsc1) -> None:
+    """The J1939 node claimed another address: the commands go out from it, and nothing
+    may be sent from the old one any more (a cached frame of the old id is not reused)."""
+    settings = Settings.model_validate(
+        {"gateway": {"source_address": 0x80}, "engine": {"tsc1": tsc1}}
+    )
+    encoder, _, _ = make(codec_kind, settings)
+    old_id, old_data = command(encoder)
+    old_tsc1 = encoder.engine_command_id
+    encoder.set_source(0x80)  # the same address: nothing moves
+    assert encoder.command_id == old_id and encoder.source_address == 0x80
+    encoder.set_source(0x81)
+    assert encoder.source_address == 0x81
+    assert encoder.command_id == (old_id & ~0xFF) | 0x81
+    assert encoder.may_send(encoder.command_id) and not encoder.may_send(old_id)
+    if tsc1:
+        assert old_tsc1 is not None and encoder.engine_command_id == (old_tsc1 & ~0xFF) | 0x81
+        assert encoder.may_send(encoder.engine_command_id) and not encoder.may_send(old_tsc1)
+    else:
+        assert encoder.engine_command_id is None
+    # the gateway's other DBC messages follow too
+    assert not any(encoder.may_send(i) and i & 0xFF == 0x80 for i in (old_id, old_tsc1 or 0))
+    new_id, new_data = command(encoder)  # the same values as before: not the cached frame
+    assert new_id == encoder.command_id
+    # the same message (the DBC knows it under its default address): the counter went on
+    assert decode(old_id, new_data)["Counter"] == (decode(old_id, old_data)["Counter"] + 1) % 16
+
+
 def test_without_tsc1_the_engine_request_is_not_sendable() -> None:
     encoder, _, _ = make(settings=Settings.model_validate({"engine": {"tsc1": False}}))
     on, _, _ = make()
