@@ -79,6 +79,22 @@ def make_tiny_model(directory: Path, window: int = 9, name: str = "tiny") -> Pat
     return path
 
 
+def make_tiny_model_with_envelope(directory: Path) -> Path:
+    """The tiny model with an input envelope in its sidecar, fitted on 8 simulated cycles
+    (the out-of-distribution guard then runs)."""
+    import json
+
+    from can_gateway.core.ood import fit_envelope
+
+    path = make_tiny_model(directory)
+    train, _ = cycle_signals(cycles=8, seed=11)
+    sidecar_path = path.with_name(path.name + ".json")
+    sidecar = json.loads(sidecar_path.read_text())
+    sidecar["input_envelope"] = fit_envelope(train, source="cycle_signals(8, seed 11)")
+    sidecar_path.write_text(json.dumps(sidecar))
+    return path
+
+
 def cycle_signals(cycles: int = 2, seed: int = 0) -> tuple[np.ndarray, list[str]]:
     """(N, 5) physical signals (INPUT_SIGNALS order) and the phase label of each sample."""
     rng = np.random.default_rng(seed)

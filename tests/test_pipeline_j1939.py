@@ -7,18 +7,22 @@ the bus: the TX frames in order, stamped with the tick that sent them.
 
 from __future__ import annotations
 
-import json
 import re
 
 import numpy as np
 import pytest
-from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import (
+    cycle_signals,
+    frames_from_signals,
+    make_tiny_model,
+    make_tiny_model_with_envelope,
+)
 
 from can_gateway.config import Settings
 from can_gateway.core import e2e
 from can_gateway.core.contracts import FaultCode, Frame
 from can_gateway.core.j1939 import CLAIM_WAIT_S, FAULT_DTCS, Name
-from can_gateway.core.ood import PRESSURE_SIGNALS, fit_envelope
+from can_gateway.core.ood import PRESSURE_SIGNALS
 from can_gateway.core.signals import INPUT_SIGNALS, SAMPLE_PERIOD_S
 from can_gateway.gateway.runtime import build_pipeline
 from can_gateway.replay import replay_frames
@@ -39,13 +43,7 @@ def model_path(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture(scope="module")
 def model_with_envelope(tmp_path_factory: pytest.TempPathFactory):
-    path = make_tiny_model(tmp_path_factory.mktemp("envelope"))
-    train, _ = cycle_signals(cycles=8, seed=11)
-    sidecar_path = path.with_name(path.name + ".json")
-    sidecar = json.loads(sidecar_path.read_text())
-    sidecar["input_envelope"] = fit_envelope(train, source="cycle_signals(8, seed 11)")
-    sidecar_path.write_text(json.dumps(sidecar))
-    return path
+    return make_tiny_model_with_envelope(tmp_path_factory.mktemp("envelope"))
 
 
 @pytest.fixture(scope="module")

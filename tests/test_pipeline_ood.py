@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-import json
-
 import cantools
 import numpy as np
 import pytest
-from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import (
+    cycle_signals,
+    frames_from_signals,
+    make_tiny_model,
+    make_tiny_model_with_envelope,
+)
 
 from can_gateway.config import Settings
-from can_gateway.core.ood import PRESSURE_SIGNALS, fit_envelope
+from can_gateway.core.ood import PRESSURE_SIGNALS
 from can_gateway.core.signals import COMMAND_MESSAGE, INPUT_SIGNALS
 from can_gateway.core.strategy import RegenCommand, RegenReason
 from can_gateway.gateway.runtime import build_pipeline
@@ -28,13 +31,7 @@ class AlwaysRegen:
 
 @pytest.fixture(scope="module")
 def model_with_envelope(tmp_path_factory: pytest.TempPathFactory):
-    path = make_tiny_model(tmp_path_factory.mktemp("model"))
-    train, _ = cycle_signals(cycles=8, seed=11)
-    sidecar_path = path.with_name(path.name + ".json")
-    sidecar = json.loads(sidecar_path.read_text())
-    sidecar["input_envelope"] = fit_envelope(train, source="cycle_signals(8, seed 11)")
-    sidecar_path.write_text(json.dumps(sidecar))
-    return path
+    return make_tiny_model_with_envelope(tmp_path_factory.mktemp("model"))
 
 
 @pytest.fixture(scope="module")
