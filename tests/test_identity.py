@@ -8,14 +8,13 @@ import pytest
 
 from can_gateway.core.identity import (
     COMPONENT_ID,
-    TP_CM,
-    TP_DT,
     VEHICLE_ID,
     BamAssembler,
     IdentityCounter,
     Payload,
     machine_name,
 )
+from can_gateway.core.j1939 import Pgn
 
 
 def bam_frames(pgn: int, payload: bytes, source: int) -> list[tuple[int, bytes]]:
@@ -26,10 +25,10 @@ def bam_frames(pgn: int, payload: bytes, source: int) -> list[tuple[int, bytes]]
         [32, len(payload) & 0xFF, len(payload) >> 8, packets, 0xFF]
         + [pgn & 0xFF, (pgn >> 8) & 0xFF, (pgn >> 16) & 0xFF]
     )
-    out = [((7 << 26) | (TP_CM << 8) | (0xFF << 8) | source, cm)]
+    out = [((7 << 26) | (Pgn.TP_CM << 8) | (0xFF << 8) | source, cm)]
     for k in range(packets):
         chunk = payload[7 * k : 7 * k + 7].ljust(7, b"\xff")
-        out.append(((7 << 26) | (TP_DT << 8) | (0xFF << 8) | source, bytes([k + 1]) + chunk))
+        out.append(((7 << 26) | (Pgn.TP_DT << 8) | (0xFF << 8) | source, bytes([k + 1]) + chunk))
     return out
 
 

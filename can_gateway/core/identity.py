@@ -17,20 +17,15 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Final, NamedTuple
 
+from can_gateway.core.e2e import pgn_of
+from can_gateway.core.j1939 import BAM_CONTROL, BAM_MAX_SIZE, Pgn
+
 VEHICLE_ID: Final = 65260  # 0xFEEC
 COMPONENT_ID: Final = 65259  # 0xFEEB
-TP_CM: Final = 60416  # 0xEC00
-TP_DT: Final = 60160  # 0xEB00
-BAM: Final = 32
 _IDENTITY_PGNS: Final = frozenset({VEHICLE_ID, COMPONENT_ID})
+# What an identity reader needs to see: the identities and the transport that carries them.
+WATCHED_PGNS: Final = _IDENTITY_PGNS | {Pgn.TP_CM, Pgn.TP_DT}
 MAX_NAME_CHARS: Final = 40
-
-
-def pgn_of(can_id: int) -> int:
-    """The PGN of a 29-bit identifier (PDU1: the destination byte is not part of it)."""
-    pf = (can_id >> 16) & 0xFF
-    pgn = (can_id >> 8) & 0x3FFFF
-    return pgn & 0x3FF00 if pf < 240 else pgn
 
 
 class Payload(NamedTuple):
@@ -62,17 +57,17 @@ class BamAssembler:
         source = can_id & 0xFF
         if pgn in self.pgns:
             return Payload(pgn, source, bytes(data))
-        if pgn == TP_CM and len(data) >= 8 and data[0] == BAM:
+        if pgn == Pgn.TP_CM and len(data) >= 8 and data[0] == BAM_CONTROL:
             announced = data[5] | data[6] << 8 | data[7] << 16
             if source in self._sessions:
                 self.broken += 1
             size, packets = data[1] | data[2] << 8, data[3]
-            if announced in self.pgns and 9 <= size <= 1785 and packets == -(-size // 7):
+            if announced in self.pgns and 9 <= size <= BAM_MAX_SIZE and packets == -(-size // 7):
                 self._sessions[source] = _Session(announced, size, packets)
             else:
                 self._sessions.pop(source, None)
             return None
-        if pgn == TP_DT and len(data) >= 2:
+        if pgn == Pgn.TP_DT and len(data) >= 2:
             session = self._sessions.get(source)
             if session is None:
                 return None

@@ -29,7 +29,8 @@ import numpy as np
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Decision
 from can_gateway.core.cycles import PHASE_CODES, CycleCounts, track_cycles
-from can_gateway.core.identity import COMPONENT_ID, TP_CM, TP_DT, VEHICLE_ID, IdentityCounter
+from can_gateway.core.e2e import pgn_of
+from can_gateway.core.identity import WATCHED_PGNS, IdentityCounter
 from can_gateway.fleet.inputs import LogInput
 
 if TYPE_CHECKING:
@@ -209,14 +210,8 @@ def failed_row(log: LogInput, reason: str) -> dict[str, Any]:
     }
 
 
-# What the identity reader looks at: TP.CM and TP.DT (PDU1, any destination) and the two
-# identities (PDU2), by the identifier's PGN bits; every other frame passes untouched.
-_TRANSPORT_PGNS = (TP_CM, TP_DT)
-_IDENTITY_PGNS = (VEHICLE_ID, COMPONENT_ID)
-
-
-def _identity_frame(can_id: int) -> bool:
-    return (can_id >> 8) & 0x3FF00 in _TRANSPORT_PGNS or (can_id >> 8) & 0x3FFFF in _IDENTITY_PGNS
+# The PGNs the identity reader is handed (core/identity.py); every other frame passes untouched.
+_WATCHED = np.array(sorted(WATCHED_PGNS), dtype=np.int64)
 
 
 class _AddressCounter:
@@ -234,7 +229,7 @@ class _AddressCounter:
         for frame in frames:
             if frame[3] and not frame[5]:  # is_extended and not is_error
                 counts[frame[1] & 0xFF] += 1
-                if _identity_frame(frame[1]):
+                if pgn_of(frame[1]) in WATCHED_PGNS:
                     identity.on_frame(frame[1], frame[2])
             yield frame
 
@@ -246,11 +241,7 @@ class _AddressCounter:
             mask = arrays.is_extended & ~arrays.is_error
             found, n = np.unique(arrays.can_id[mask] & 0xFF, return_counts=True)
             counts.update(dict(zip(found.tolist(), n.tolist(), strict=True)))
-            pgn = arrays.can_id >> 8
-            wanted = np.isin(pgn & 0x3FF00, _TRANSPORT_PGNS) | np.isin(
-                pgn & 0x3FFFF, _IDENTITY_PGNS
-            )
-            for i in np.flatnonzero(mask & wanted).tolist():
+            for i in np.flatnonzero(mask & np.isin(arrays.pgn(), _WATCHED)).tolist():
                 self.identity.on_frame(int(arrays.can_id[i]), arrays.payload(i))
             yield arrays
 

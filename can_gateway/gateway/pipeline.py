@@ -57,6 +57,7 @@ import numpy as np
 
 from can_gateway import __version__
 from can_gateway.config import Settings, j1939_node_config
+from can_gateway.core import e2e
 from can_gateway.core.contracts import (
     CheckedFrame,
     Decision,
@@ -800,9 +801,7 @@ class Pipeline:
         node = self.node
         if node is None or not 0 <= can_id < (1 << 29):
             return False
-        pgn = (can_id >> 8) & 0x3FFFF
-        if ((pgn >> 8) & 0xFF) < 240:
-            pgn &= 0x3FF00
+        pgn = e2e.pgn_of(can_id)
         source = can_id & 0xFF
         if pgn not in NODE_TX_PGNS:
             return False

@@ -45,6 +45,7 @@ from typing import Any
 
 from can_gateway.config import Settings
 from can_gateway.core.contracts import Frame
+from can_gateway.core.e2e import pgn_of
 from can_gateway.core.j1939 import CLAIM_WAIT_S, Pgn
 from can_gateway.gateway.pipeline import NETWORK_PGNS, Pipeline, TickResult
 from can_gateway.gateway.ticks import TickDriver
@@ -459,7 +460,7 @@ class GatewayService:
         stale_before -= pipeline.decision_lag_s
         for i, result in enumerate(results):
             for can_id, data in result.network:  # the J1939 node's frames: never stale
-                claim = (can_id >> 8) & 0x3FF00 == Pgn.ADDRESS_CLAIMED
+                claim = pgn_of(can_id) == Pgn.ADDRESS_CLAIMED
                 if not claim and self._claim_pending():
                     self._drop("claim_pending")  # a DM1 or an answer: not before 250 ms
                 elif self._send(can_id, data) and claim:

@@ -72,8 +72,7 @@ def decode_candidates(
     previous_t = [math.nan] * n
     can_id = frames.can_id
     plain = frames.is_extended & ~frames.is_remote & ~frames.is_error & (frames.dlc == 8)
-    pgn = (can_id >> 8) & 0x3FFFF
-    pgn = np.where(((can_id >> 16) & 0xFF) < 0xF0, pgn & 0x3FF00, pgn)
+    pgn = frames.pgn()
     if source_addresses:
         plain &= np.isin(can_id & 0xFF, np.fromiter(source_addresses, dtype=np.int64))
     data = frames.data

@@ -74,6 +74,13 @@ class FrameArrays:
             return self.payloads[i]
         return self.data[i, : self.dlc[i]].tobytes()
 
+    def pgn(self) -> npt.NDArray[np.int64]:
+        """The J1939 PGN of every frame's identifier (core.e2e.pgn_of on the column: PDU1
+        PGNs drop the destination byte)."""
+        can_id = self.can_id
+        pgn = (can_id >> 8) & 0x3FFFF
+        return np.where(((can_id >> 16) & 0xFF) < 0xF0, pgn & 0x3FF00, pgn)
+
     def frame(self, i: int) -> Frame:
         return Frame(
             float(self.t[i]),
