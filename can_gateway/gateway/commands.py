@@ -57,9 +57,7 @@ class CommandEncoder:
             for name in codec.gateway_messages()
             if name != ENGINE_REQUEST_MESSAGE
         )
-        self.allowed_tx_ids = (
-            frozenset(self._own_ids) | {self.command_id} | ({self.engine_command_id} - {None})
-        )
+        self.allowed_tx_ids = self._allowed()
         self._counter = 0
         self._engine_counter = 0
         self._cache: dict[CommandKey, bytes] = {}
@@ -82,10 +80,15 @@ class CommandEncoder:
         if self.engine_command_id is not None:
             self.engine_command_id = moved(self.engine_command_id)
         self._own_ids = tuple(moved(i) for i in self._own_ids)
-        self.allowed_tx_ids = (
-            frozenset(self._own_ids) | {self.command_id} | ({self.engine_command_id} - {None})
-        )
+        self.allowed_tx_ids = self._allowed()
         self._cache.clear()
+
+    def _allowed(self) -> frozenset[int]:
+        """What may be sent: the gateway's DBC messages, the command and TSC1 (when on)."""
+        ids = {*self._own_ids, self.command_id}
+        if self.engine_command_id is not None:
+            ids.add(self.engine_command_id)
+        return frozenset(ids)
 
     def may_send(self, can_id: int) -> bool:
         """The gateway sends only its own DBC messages, with its own source address."""
