@@ -153,6 +153,11 @@ def test_a_new_source_address_moves_every_identifier_and_what_may_be_sent(codec_
     assert new_id == encoder.command_id
     # the same message (the DBC knows it under its default address): the counter went on
     assert decode(old_id, new_data)["Counter"] == (decode(old_id, old_data)["Counter"] + 1) % 16
+    # a move to an address that shares no bit with the last: only the source byte changes
+    encoder.set_source(0x22)
+    assert encoder.command_id == (old_id & ~0xFF) | 0x22
+    if tsc1:
+        assert old_tsc1 is not None and encoder.engine_command_id == (old_tsc1 & ~0xFF) | 0x22
 
 
 def test_without_tsc1_the_engine_request_is_not_sendable() -> None:
