@@ -16,7 +16,7 @@ import datetime as dt
 import html
 import io
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,15 @@ MACHINE_COLUMNS = [
 ]
 
 
+def fault_seconds(row: dict[str, Any]) -> dict[str, float]:
+    """A summary row's seconds with each fault code (its `fault_<kind>_s` columns)."""
+    return {
+        key[len("fault_") : -len("_s")]: value
+        for key, value in row.items()
+        if key.startswith("fault_") and key.endswith("_s") and value
+    }
+
+
 def per_machine_rows(
     ok: Sequence[dict[str, Any]], cycles: Sequence[tuple[str, str, float, float | None, float]]
 ) -> list[dict[str, Any]]:
@@ -67,20 +76,17 @@ def per_machine_rows(
     cycles, the share of time with RegenEnable, minutes with any fault."""
     import numpy as np
 
+    times_of = _per_machine(cycles, 3)
+    energies_of = _per_machine(cycles, 4)
     out = []
     for machine in sorted({r["machine"] for r in ok}):
         rows = [r for r in ok if r["machine"] == machine]
         seconds = sum(r.get("duration_s") or 0.0 for r in rows)
         count = sum(r.get("y_cycles") or 0 for r in rows)
-        timed = [c for c in cycles if c[0] == machine and c[3] is not None]
-        times = [float(c[3]) for c in timed if c[3] is not None]
+        times = times_of.get(machine, [])
+        energies = energies_of.get(machine, [])
         regen = [r.get("regen_s") for r in rows]
-        faults = sum(
-            v
-            for r in rows
-            for k, v in r.items()
-            if k.startswith("fault_") and k.endswith("_s") and v
-        )
+        faults = sum(sum(fault_seconds(r).values()) for r in rows)
         out.append(
             {
                 "machine": machine,
@@ -90,9 +96,7 @@ def per_machine_rows(
                 "cycles_per_hour": round(count * 3600.0 / seconds, 2) if seconds else None,
                 "mean_cycle_s": round(float(np.mean(times)), 2) if times else None,
                 "p90_cycle_s": round(float(np.quantile(times, 0.9)), 2) if times else None,
-                "energy_per_cycle_kj": round(float(np.mean([c[4] for c in timed])), 2)
-                if timed
-                else None,
+                "energy_per_cycle_kj": round(float(np.mean(energies)), 2) if energies else None,
                 "regen_share": round(sum(regen) / seconds, 4)  # type: ignore[arg-type]
                 if seconds and all(v is not None for v in regen)
                 else None,
@@ -111,6 +115,16 @@ def _png(fig: Any) -> str:
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
+def _stacked_bars(
+    ax: Any, machines: list[str], series: dict[str, list[float]], colours: dict[str, str]
+) -> None:
+    """One horizontal bar per machine, the series stacked left to right."""
+    left = [0.0] * len(machines)
+    for label, values in series.items():
+        ax.barh(machines, values, left=left, color=colours.get(label), label=label)
+        left = [a + b for a, b in zip(left, values, strict=True)]
+
+
 def _phase_share(rows: Sequence[dict[str, Any]]) -> str:
     import matplotlib.pyplot as plt
 
@@ -120,11 +134,11 @@ def _phase_share(rows: Sequence[dict[str, Any]]) -> str:
             seconds[r["machine"]][phase] += r.get(f"{phase}_s") or 0.0
     machines = sorted(seconds)
     fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * max(1, len(machines))))
-    left = [0.0] * len(machines)
-    for phase, colour in PHASE_COLOURS.items():
-        share = [100.0 * seconds[m][phase] / (sum(seconds[m].values()) or 1.0) for m in machines]
-        ax.barh(machines, share, left=left, color=colour, label=phase)
-        left = [a + b for a, b in zip(left, share, strict=True)]
+    share = {
+        phase: [100.0 * seconds[m][phase] / (sum(seconds[m].values()) or 1.0) for m in machines]
+        for phase in PHASE_COLOURS
+    }
+    _stacked_bars(ax, machines, share, PHASE_COLOURS)
     ax.set_xlabel("share of time [%]")
     ax.set_xlim(0, 100)
     ax.legend(ncol=4, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
@@ -167,18 +181,14 @@ def _fault_minutes(rows: Sequence[dict[str, Any]]) -> str:
 
     minutes: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     for r in rows:
-        for key, value in r.items():
-            if key.startswith("fault_") and key.endswith("_s") and value:
-                minutes[r["machine"]][key[len("fault_") : -2]] += value / 60.0
+        for kind, value in fault_seconds(r).items():
+            minutes[r["machine"]][kind] += value / 60.0
     machines = sorted({r["machine"] for r in rows})
     kinds = sorted({k for m in minutes.values() for k in m})
     fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * max(1, len(machines))))
     if kinds:
-        left = [0.0] * len(machines)
-        for kind in kinds:
-            value = [minutes[m].get(kind, 0.0) for m in machines]
-            ax.barh(machines, value, left=left, label=kind)
-            left = [a + b for a, b in zip(left, value, strict=True)]
+        series = {kind: [minutes[m].get(kind, 0.0) for m in machines] for kind in kinds}
+        _stacked_bars(ax, machines, series, {})
         ax.legend(ncol=3, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     else:
         ax.text(0.5, 0.5, "no faults", ha="center", va="center", transform=ax.transAxes)
@@ -194,14 +204,15 @@ def timeline_span_days(fault_bins: Sequence[tuple[float, str, int]]) -> float:
     return (max(starts) - min(starts)) / 86400.0 if starts else 0.0
 
 
-def _faults_over_time(fault_bins: Sequence[tuple[float, str, int]], period_s: float) -> str:
+def _faults_over_time(
+    fault_bins: Sequence[tuple[float, str, int]], period_s: float, span_days: float
+) -> str:
     import matplotlib.pyplot as plt
 
     by_kind: dict[str, dict[float, float]] = defaultdict(lambda: defaultdict(float))
     for start, kind, n in fault_bins:
         by_kind[kind][start] += n * period_s
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    span_days = timeline_span_days(fault_bins)
     if by_kind and span_days > MAX_TIMELINE_DAYS:
         # logs from far-apart days (or a logger whose clock starts at 1970): one time axis
         # over all of them would squeeze every fault into a few pixels
@@ -244,6 +255,25 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
+def _table(
+    key: str,
+    columns: Sequence[str],
+    rows: Sequence[dict[str, Any]],
+    failed: Callable[[dict[str, Any]], bool] = lambda _: False,
+) -> str:
+    """An HTML table of `rows` under `columns`; rows for which `failed` holds are marked."""
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    body = "".join(
+        "<tr"
+        + (' class="failed"' if failed(r) else "")
+        + ">"
+        + "".join(f"<td>{html.escape(_cell(r.get(c)))}</td>" for c in columns)
+        + "</tr>\n"
+        for r in rows
+    )
+    return f'<table id="{key}"><thead><tr>{head}</tr></thead><tbody>\n{body}</tbody></table>'
+
+
 def write_report(
     path: Path,
     summary: list[dict[str, Any]],
@@ -258,6 +288,7 @@ def write_report(
 
     matplotlib.use("Agg")
     ok = [r for r in summary if r.get("status") == "ok"]
+    span = timeline_span_days(fault_bins)
     figures = [
         ("phase-share", "Phase share per machine", _phase_share(ok)),
         (
@@ -276,30 +307,15 @@ def write_report(
             "Faults over time"
             + (
                 f" (not drawn: the logs span {span:.0f} days; see the fault minutes per machine)"
-                if (span := timeline_span_days(fault_bins)) > MAX_TIMELINE_DAYS
+                if span > MAX_TIMELINE_DAYS
                 else ""
             ),
-            _faults_over_time(fault_bins, period_s),
+            _faults_over_time(fault_bins, period_s, span),
         ),
     ]
-    machines = per_machine_rows(ok, cycles)
-    machine_head = "".join(f"<th>{html.escape(c)}</th>" for c in MACHINE_COLUMNS)
-    machine_body = "".join(
-        "<tr>"
-        + "".join(f"<td>{html.escape(_cell(m.get(c)))}</td>" for c in MACHINE_COLUMNS)
-        + "</tr>\n"
-        for m in machines
-    )
+    machines = _table("machines", MACHINE_COLUMNS, per_machine_rows(ok, cycles))
     failed = len(summary) - len(ok)
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in TABLE_COLUMNS)
-    body = "".join(
-        "<tr"
-        + ("" if r.get("status") == "ok" else ' class="failed"')
-        + ">"
-        + "".join(f"<td>{html.escape(_cell(r.get(c)))}</td>" for c in TABLE_COLUMNS)
-        + "</tr>\n"
-        for r in summary
-    )
+    table = _table("summary", TABLE_COLUMNS, summary, failed=lambda r: r.get("status") != "ok")
     sections = "".join(
         f"<section><h2>{html.escape(caption)}</h2>"
         f'<img id="{key}" alt="{html.escape(caption)}" src="data:image/png;base64,{data}"></section>\n'
@@ -321,11 +337,9 @@ tr.failed td {{ background: #fde0dd; }}
 <p>{len(summary)} logs, {len(ok)} ok, {failed} failed; {len({r["machine"] for r in ok})} machines.
 Made {made}.</p>
 <section><h2>Machines</h2>
-<table id="machines"><thead><tr>{machine_head}</tr></thead><tbody>
-{machine_body}</tbody></table></section>
+{machines}</section>
 {sections}<section><h2>Summary</h2>
-<table id="summary"><thead><tr>{head}</tr></thead><tbody>
-{body}</tbody></table></section>
+{table}</section>
 </body></html>
 """
     path.write_text(page, encoding="utf-8")
