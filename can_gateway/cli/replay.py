@@ -11,11 +11,12 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 from can_gateway.analysis.truth import TruthError, read_truth, score_against_truth
 from can_gateway.cli import add_log_argument
 from can_gateway.core.contracts import Decision
+from can_gateway.gateway.pipeline import Pipeline
 from can_gateway.replay import ENGINES, READERS, ReplayStats, pipeline_for, replay_log
 
 HELP = "run the live pipeline over a bus log (candump -L .log, .asc, .blf, .trc, ... )"
@@ -179,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def print_summary(pipeline: Any, stats: ReplayStats, stream: IO[str]) -> None:
+def print_summary(pipeline: Pipeline, stats: ReplayStats, stream: IO[str]) -> None:
     c = pipeline.counters
     rejected = sum(c.rejected.values())
     print(
@@ -192,7 +193,7 @@ def print_summary(pipeline: Any, stats: ReplayStats, stream: IO[str]) -> None:
         f"decisions: {stats.decisions} ({c.predictions} model runs), commands: {stats.commands}",
         file=stream,
     )
-    node = getattr(pipeline, "node", None)
+    node = pipeline.node
     if node is not None:
         address = node.address
         print(
