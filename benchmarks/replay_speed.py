@@ -93,18 +93,23 @@ def native_replay(native: Path, log: Path, model: str | None) -> tuple[float, in
     return float(out[-2]), int(out[-1])
 
 
-def cli_replay(checkout: Path, log: Path, model: str | None) -> tuple[float, float]:
-    """(wall s, CPU s) of `can-gateway replay LOG --out /dev/null --quiet` run from `checkout`.
+def cli_replay(
+    checkout: Path, log: Path, model: str | None, out: str = os.devnull
+) -> tuple[float, float]:
+    """(wall s, CPU s) of `can-gateway replay LOG --out OUT --quiet` run from `checkout`.
 
     A child process with PYTHONPATH=checkout, so an earlier commit's worktree runs its own
     code on this interpreter and this log; start-up and model load included (the same for
     both checkouts). `--engine batch` is the arrays reader under its old name, which every
     checkout since the batch engine accepts.
     """
-    cmd = [sys.executable, "-m", "can_gateway", "replay", str(log), "--engine", "batch"]
-    cmd += ["--out", os.devnull, "--quiet"] + (["--model", model] if model else [])
+    if model and Path(model).exists():
+        model = str(Path(model).resolve())  # the child runs in the checkout (below)
+    cmd = [sys.executable, "-m", "can_gateway", "replay", str(log.resolve()), "--engine", "batch"]
+    cmd += ["--out", out, "--quiet"] + (["--model", model] if model else [])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
+    # cwd too: `python -m` puts the working directory first on sys.path, before PYTHONPATH
     subprocess.run(cmd, check=True, env=dict(os.environ, PYTHONPATH=str(checkout)), cwd=checkout)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -112,23 +117,20 @@ def cli_replay(checkout: Path, log: Path, model: str | None) -> tuple[float, flo
     return wall, cpu
 
 
+def short_rev(checkout: Path) -> str:
+    """The checkout's commit, short; `?` when git cannot say."""
+    run = subprocess.run(
+        ["git", "-C", str(checkout), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    )
+    return run.stdout.strip() or "?"
+
+
 def compare_checkouts(baseline: Path, log: Path, models: list[str | None], runs: int) -> None:
     """This checkout's replay against `baseline`'s, alternated pair by pair, medians of `runs`."""
-    rev = (
-        subprocess.run(
-            ["git", "-C", str(baseline), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-        ).stdout.strip()
-        or "?"
+    print(
+        f"\nthis checkout ({short_rev(ROOT)}) against {baseline} ({short_rev(baseline)}),"
+        " `replay` as a child process:"
     )
-    here = (
-        subprocess.run(
-            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-        ).stdout.strip()
-        or "?"
-    )
-    print(f"\nthis checkout ({here}) against {baseline} ({rev}), `replay` as a child process:")
     for model in models:
         name = Path(model).name if model else "shipped model"
         wall: dict[str, list[float]] = {"this": [], "base": []}
@@ -281,14 +283,8 @@ def cached_log(directory: Path, hours: float, seed: int) -> tuple[Path, float]:
 
 def peak_rss_mb(log: Path, model: str | None) -> tuple[float, float]:
     """(peak RSS MB, wall s) of `can-gateway replay LOG --out FILE` (batch engine) in a child."""
-    out = log.with_suffix(".decisions.jsonl")
-    start = time.perf_counter()
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    cmd = [sys.executable, "-m", "can_gateway", "replay", str(log), "--out", str(out), "--quiet"]
-    if model:
-        cmd += ["--model", model]
-    subprocess.run(cmd, check=True, env=env)
-    wall = time.perf_counter() - start
+    out = log.resolve().with_suffix(".decisions.jsonl")
+    wall, _ = cli_replay(ROOT, log, model, str(out))
     out.unlink(missing_ok=True)
     return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, wall
 
