@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from can_gateway.core.cycles import CycleConfig, track_cycles
+from can_gateway.core.cycles import track_cycles
 
 CLASSES = ("travel", "loading", "unloading")
 UNKNOWN = 3
@@ -124,8 +124,8 @@ def event_scores(t: FloatArray, truth: IntArray, pred: IntArray, period_s: float
             "spurious_segments": lonely,
             "fragmentation": round(float(np.mean(overlapping)), 4) if overlapping else None,
         }
-    true_cycles = track_cycles(t.tolist(), truth.tolist(), config=CycleConfig())
-    pred_cycles = track_cycles(t.tolist(), pred.tolist(), config=CycleConfig())
+    true_cycles = track_cycles(t.tolist(), truth.tolist())
+    pred_cycles = track_cycles(t.tolist(), pred.tolist())
     starts = np.asarray([c.start_t for c in pred_cycles.cycles], dtype=np.float64)
     errors: list[float] = []
     for c in true_cycles.cycles:

@@ -337,7 +337,7 @@ def summary_row(
     accuracy: float | None,
     notes: list[str],
     cycles: CycleCounts,
-    regen_decisions: int = 0,
+    regen_decisions: int,
 ) -> dict[str, Any]:
     """The summary columns of one log (names in outputs.SUMMARY_COLUMNS, then per reason/kind)."""
     c = pipeline.counters
