@@ -13,6 +13,7 @@ judged.
 from __future__ import annotations
 
 import collections
+import contextlib
 import re
 import subprocess
 import time
@@ -131,10 +132,10 @@ class Node:
     peers: list[subprocess.Popen] = field(default_factory=list)
 
 
-@pytest.fixture(scope="module")
-def node(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Node]:
-    subprocess.run(["ip", "link", "set", "up", "lo"], check=True)  # the metrics endpoint
-    folder = tmp_path_factory.mktemp("j1939")
+@contextlib.contextmanager
+def started_node(scenario: Scenario, folder: Path) -> Iterator[Node]:
+    """A gateway on vcan0 whose claim stands and whose first commands and two DM1s are out."""
+    folder.mkdir(parents=True, exist_ok=True)
     (folder / "j1939.toml").write_text(SETTINGS)
     dump = Candump("vcan0")
     service = Gateway(scenario.envelope_model, folder / "j1939.toml", folder / "gateway.log")
@@ -155,16 +156,38 @@ def node(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Iterat
         (folder / "start.log").write_text("".join(dump._lines))
         yield started
     finally:
-        for peer in started.peers:
-            if peer.poll() is None:
-                peer.terminate()
-                peer.wait(timeout=30)
+        stop_node(started)
         if dump.proc.poll() is None:
             dump.proc.kill()
-        if service.proc.poll() is None:
-            service.proc.kill()
-            service.proc.wait()
-        service.stderr.close()
+
+
+def stop_node(node: Node) -> None:
+    for peer in node.peers:
+        if peer.poll() is None:
+            peer.terminate()
+            peer.wait(timeout=30)
+    if node.gateway.proc.poll() is None:
+        node.gateway.proc.kill()
+        node.gateway.proc.wait()
+    node.gateway.stderr.close()
+
+
+@pytest.fixture(scope="module")
+def node(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Node]:
+    """One gateway for the tests that read its answers, timeouts and faults in turn."""
+    subprocess.run(["ip", "link", "set", "up", "lo"], check=True)  # the metrics endpoint
+    with started_node(scenario, tmp_path_factory.mktemp("j1939")) as started:
+        yield started
+
+
+@pytest.fixture
+def fresh_node(node: Node, scenario: Scenario, tmp_path: Path) -> Iterator[Node]:
+    """A gateway of its own, free of what the tests before left active (an
+    out_of_distribution holds for a minute after the 3x log). The module's gateway
+    goes first: one node from 0x80 at a time."""
+    stop_node(node)
+    with started_node(scenario, tmp_path / "fresh") as started:
+        yield started
 
 
 # --------------------------------------------------------------------------- 1
@@ -327,8 +350,9 @@ def test_a_dm1_during_out_of_distribution_reads_as_documented(
 
 # --------------------------------------------------------------------------- 6
 def test_a_lower_name_from_the_kernel_j1939_stack_takes_0x80_and_the_gateway_moves(
-    node: Node, scenario: Scenario, candump, tmp_path: Path
+    fresh_node: Node, scenario: Scenario, candump, tmp_path: Path
 ) -> None:
+    node = fresh_node
     dump = candump("vcan0")
     log, _ = segment(scenario, 2.0, 20.0, tmp_path / "segment.log")
     player = play(log)  # the machine plays on while the gateway moves
@@ -393,6 +417,11 @@ def test_a_lower_name_from_the_kernel_j1939_stack_takes_0x80_and_the_gateway_mov
         f"(emulated); {len(between)} commands from 0x80 between the two claims"
     )
     assert len(between) <= 4, between
+    # J1939-81: the loser stops using the address within 250 ms of the winning claim; on
+    # the gateway's tick clock (the tick that read the claim) and on the wire (its last
+    # command from 0x80, stamped by the kernel as it was sent)
+    assert lost[-1]["t"] - contender.timestamp <= CLAIM_WAIT_S, lost[-1]
+    assert all(f.timestamp - contender.timestamp <= CLAIM_WAIT_S for f in between), between
     assert not late, late[:5]
     # from 0x81: nothing but the claim for 250 ms, then commands, never regenerating,
     # FaultCode 8 (address_lost) unless an input fault of their own names the tick
@@ -412,8 +441,11 @@ def test_a_lower_name_from_the_kernel_j1939_stack_takes_0x80_and_the_gateway_mov
     faults = collections.Counter(int(d.values["FaultCode"]) for d in phase)
     print(f"J1939: FaultCode of the commands from 0x81: {dict(faults)}")
     assert phase and all(d.values["RegenEnable"] == 0 for d in phase)
-    # address_lost, unless an input fault of their own names the tick (it comes first)
-    assert all(d.values["FaultCode"] != 0 for d in phase), faults
+    # address_lost, unless an input fault of their own names the tick (it comes first: the
+    # timeout after the segment ends, or a burst of the emulated guest's late delivery)
+    input_faults = {FaultCode.INPUT_TIMEOUT, FaultCode.INPUT_INVALID}
+    assert faults[FaultCode.ADDRESS_LOST] > 0, faults
+    assert set(faults) <= {FaultCode.ADDRESS_LOST, *input_faults}, faults
     # its DM1 from the new address holds the address_lost DTC (BAM reassembled by pretty-j1939)
     from pretty_j1939 import describe as pretty
 
