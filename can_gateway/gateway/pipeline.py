@@ -91,7 +91,7 @@ from can_gateway.core.strategy import (
     Strategy,
     StrategyConfig,
 )
-from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
+from can_gateway.core.supervisor import PhaseSupervisor, SupervisedPhase, SupervisorConfig
 from can_gateway.gateway.commands import CommandEncoder
 from can_gateway.gateway.feeds import ArrayFeed, ScoreOutcome, Scorer, StepScorer, TickFeed
 
@@ -617,19 +617,48 @@ class Pipeline:
         self, prepared: PreparedTick, probabilities: np.ndarray | list[float] | None
     ) -> TickResult:
         """Stage 2: supervisor, strategy and the command for one prepared tick."""
-        fault = prepared.fault
-        valid = prepared.valid
-        ood = prepared.ood
-        # Foreign inputs are no inputs to decide on: the supervisor and the strategy see them
-        # as invalid (FaultCode.OUT_OF_DISTRIBUTION); the features window keeps filling.
-        inputs_ok = valid and not ood
+        fault, inputs_ok = self._model_outcome(prepared, probabilities is not None)
         if prepared.window_row is not None and probabilities is None:
-            fault = FaultCode.MODEL_FAULT
-            inputs_ok = valid  # the model fault is the one to report
             probabilities = self._nan_probabilities  # the supervisor's model-fault path
         input_fault = fault if fault is not None else FaultCode.INPUT_INVALID
+        supervised = self.supervisor.step(prepared.sample_t, probabilities, inputs_ok, input_fault)
+        return self._act(prepared, fault, inputs_ok, supervised)
+
+    def decide_batch(
+        self, pending: Sequence[PreparedTick], scored: np.ndarray | None
+    ) -> list[TickResult]:
+        """Stage 2 for prepared ticks in order, `scored` holding the model's rows for their
+        windows (None: the model failed on them). Each stage takes the whole batch in turn:
+        none reads a later stage's output of the same tick."""
+        decide = self.decide
+        rows = scored.tolist() if scored is not None else None  # Python floats, once per batch
+        return [
+            decide(p, rows[p.window_row] if rows is not None and p.window_row is not None else None)
+            for p in pending
+        ]
+
+    @staticmethod
+    def _model_outcome(prepared: PreparedTick, scored: bool) -> tuple[FaultCode | None, bool]:
+        """The tick's fault before the supervisor and whether its inputs are fit to decide on
+        (`scored`: the model gave this tick's window an answer, when it had a window)."""
+        # Foreign inputs are no inputs to decide on: the supervisor and the strategy see them
+        # as invalid (FaultCode.OUT_OF_DISTRIBUTION); the features window keeps filling.
+        if prepared.window_row is not None and not scored:
+            return FaultCode.MODEL_FAULT, prepared.valid  # the model fault is the one to report
+        return prepared.fault, prepared.valid and not prepared.ood
+
+    def _act(
+        self,
+        prepared: PreparedTick,
+        fault: FaultCode | None,
+        inputs_ok: bool,
+        supervised: SupervisedPhase,
+    ) -> TickResult:
+        """After the supervisor: strategy, J1939 node, TSC1, energy account, the decision and
+        its commands."""
+        valid = prepared.valid
+        ood = prepared.ood
         sample_t = prepared.sample_t
-        supervised = self.supervisor.step(sample_t, probabilities, inputs_ok, input_fault)
         if fault is None:
             fault = supervised.fault
         command = self.strategy.step(

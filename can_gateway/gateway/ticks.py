@@ -229,13 +229,7 @@ class TickDriver:
     def _decide_all(
         self, pending: list[PreparedTick], scored: np.ndarray | None, out: list[TickResult]
     ) -> None:
-        decide = self.pipeline.decide
-        rows = scored.tolist() if scored is not None else None  # Python floats, once per batch
-        for prepared in pending:
-            row = prepared.window_row
-            out.append(
-                decide(prepared, rows[row] if rows is not None and row is not None else None)
-            )
+        out.extend(self.pipeline.decide_batch(pending, scored))
 
     def _flush_overlapped(self, out: list[TickResult], final: bool) -> None:
         pending, rows = self._pending, self._rows
