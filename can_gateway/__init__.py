@@ -1,5 +1,7 @@
 """can-gateway: Y-cycle phase recognition and regeneration commands on a wheel loader's CAN bus."""
 
+import importlib.metadata
+import os
 from importlib.machinery import EXTENSION_SUFFIXES
 from importlib.util import find_spec
 
@@ -13,3 +15,20 @@ def build_kind() -> str:
     origin = spec.origin if spec is not None else None
     compiled = origin is not None and origin.endswith(tuple(EXTENSION_SUFFIXES))
     return "native" if compiled else "pure Python"
+
+
+KERNELS_ENV = "CAN_GATEWAY_KERNELS"
+
+
+def kernel_compiler() -> str | None:
+    """ "numba X.Y" when replay compiles its kernels (replay/jit.py): numba is installed and
+    CAN_GATEWAY_KERNELS is not "python"; else None (interpreted, the same answers). Found
+    without importing numba, which takes a second."""
+    if os.environ.get(KERNELS_ENV, "").strip().lower() == "python":
+        return None
+    if find_spec("numba") is None:
+        return None
+    try:
+        return f"numba {importlib.metadata.version('numba')}"
+    except importlib.metadata.PackageNotFoundError:
+        return None

@@ -22,9 +22,10 @@ if TYPE_CHECKING:
 
 ENV_PREFIX = "CAN_GATEWAY_"
 # Variables of the prefix that are not settings: the config file's path, the native
-# build's switch (setup.py), the native test's and the benchmarks' directories.
+# build's switch (setup.py), the native test's and the benchmarks' directories, replay's
+# kernels (replay/jit.py).
 NOT_SETTINGS_ENV: Final = frozenset(
-    ENV_PREFIX + name for name in ("CONFIG", "NATIVE", "NATIVE_DIR", "BENCH_DIR")
+    ENV_PREFIX + name for name in ("CONFIG", "NATIVE", "NATIVE_DIR", "BENCH_DIR", "KERNELS")
 )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import types
@@ -77,4 +78,14 @@ def test_python_dash_m_entry_point_runs() -> None:
     )
     assert proc.returncode == 0
     assert proc.stdout.startswith("can-gateway ")
-    assert proc.stdout.rstrip().endswith("(pure Python)")  # the checkout is never compiled
+    # the checkout is never compiled; its replay kernels are when numba is installed
+    build = proc.stdout.rstrip().partition("(")[2]
+    assert build.startswith("pure Python; replay kernels "), proc.stdout
+    interpreted = subprocess.run(
+        [sys.executable, "-m", "can_gateway", "--version"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "CAN_GATEWAY_KERNELS": "python"},
+    )
+    assert interpreted.stdout.rstrip().endswith("(pure Python; replay kernels interpreted)")

@@ -6,15 +6,21 @@ in runs cut anywhere, interpreted and (when numba is installed) compiled."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from can_gateway.adapters.logfile import read_frames
+from can_gateway.config import Settings
 from can_gateway.core.contracts import FaultCode
 from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
 from can_gateway.core.supervisor_kernel import SupervisorKernel, supervise
+from can_gateway.gateway.ticks import TickDriver
+from can_gateway.paths import default_model
+from can_gateway.replay import pipeline_for
 
 FAULTS = list(FaultCode)
 
@@ -26,7 +32,7 @@ def _kernels() -> list[tuple[str, object]]:
     except ImportError:
         return kernels
     kernel = compiled_supervise()
-    if kernel is not supervise:
+    if kernel is not None:
         kernels.append(("compiled", kernel))
     return kernels
 
@@ -167,3 +173,37 @@ def test_a_long_run_of_a_model_that_follows_a_y_cycle(name, kernel) -> None:
     got = SupervisorKernel(config, kernel=kernel).run(t, given_, probs, valid, fault)
     assert _same(got, expected)
     assert {d.phase for d in got} >= {0, 1, 2, 3}  # it did walk the cycle
+
+
+GOLDEN = Path(__file__).parent / "golden" / "inputs"
+
+
+@pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+@pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
+@pytest.mark.parametrize("batch", [1, 7, 256])
+def test_a_pipeline_on_the_kernel_decides_as_on_the_supervisor(name, kernel, batch) -> None:
+    """The damaged golden log through TickDriver, tick by tick (decide) and in batches
+    (decide_batch), with the kernel and with PhaseSupervisor: the same results."""
+    frames = list(read_frames(GOLDEN / "damaged.log"))
+
+    def results(use_kernel: bool) -> list:
+        pipeline = pipeline_for(Settings(), None, "frames")
+        if use_kernel:
+            pipeline.use_supervisor_kernel(kernel)
+        driver = TickDriver(pipeline, batch=batch)
+        out = []
+        for frame in frames:
+            out += driver.frame(frame)
+        return out + driver.finish()
+
+    expected, got = results(False), results(True)
+    assert len(got) == len(expected) > 1000
+    assert got == expected
+    assert {r.decision.phase for r in got} >= {"travel", "loading", "unloading", "unknown"}
+
+
+def test_the_kernel_is_chosen_before_the_first_tick() -> None:
+    pipeline = pipeline_for(Settings(), None, "frames")
+    pipeline.tick(1.0)
+    with pytest.raises(RuntimeError, match="already ticked"):
+        pipeline.use_supervisor_kernel(supervise)

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, cast
 
-from can_gateway import __version__, build_kind
+from can_gateway import __version__, build_kind, kernel_compiler
 
 if TYPE_CHECKING:
     from can_gateway.config import Settings
@@ -128,7 +128,9 @@ def _top_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "--version", action="version", version=f"can-gateway {__version__} ({build_kind()})"
+        "--version",
+        action="version",
+        version=f"can-gateway {__version__} ({build_kind()}; {_kernels()})",
     )
     parser.add_argument("command", nargs="?", help="the command to run")
     parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
@@ -142,6 +144,11 @@ def _available(module: str) -> bool:
 def available_commands() -> list[str]:
     """The commands `can-gateway --help` lists, in its order."""
     return [name for name, (module, _, _) in COMMANDS.items() if _available(module)]
+
+
+def _kernels() -> str:
+    compiler = kernel_compiler()
+    return f"replay kernels compiled by {compiler}" if compiler else "replay kernels interpreted"
 
 
 def command_parser(command: str) -> tuple[CommandModule, argparse.ArgumentParser]:

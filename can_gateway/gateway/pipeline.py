@@ -92,6 +92,7 @@ from can_gateway.core.strategy import (
     StrategyConfig,
 )
 from can_gateway.core.supervisor import PhaseSupervisor, SupervisedPhase, SupervisorConfig
+from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel
 from can_gateway.gateway.commands import CommandEncoder
 from can_gateway.gateway.feeds import ArrayFeed, ScoreOutcome, Scorer, StepScorer, TickFeed
 
@@ -361,6 +362,7 @@ class Pipeline:
         self._direction_index = INPUT_SIGNALS.index("DirectionSelector")
         self._boom_index = INPUT_SIGNALS.index("BoomCylPressureDiff")
         self._nan_probabilities = np.full(3, np.nan)
+        self._supervisor_kernel: SupervisorKernel | None = None  # use_supervisor_kernel
         self._speed_filtered: float | None = None
         self._accel = 0.0
         self._accel_alpha = spec.alpha
@@ -617,6 +619,11 @@ class Pipeline:
         self, prepared: PreparedTick, probabilities: np.ndarray | list[float] | None
     ) -> TickResult:
         """Stage 2: supervisor, strategy and the command for one prepared tick."""
+        if self._supervisor_kernel is not None:
+            scored = None if probabilities is None else np.asarray(probabilities).reshape(1, -1)
+            if scored is not None and prepared.window_row is not None:
+                prepared = prepared._replace(window_row=0)
+            return self._decide_batch_kernel((prepared,), scored)[0]
         fault, inputs_ok = self._model_outcome(prepared, probabilities is not None)
         if prepared.window_row is not None and probabilities is None:
             probabilities = self._nan_probabilities  # the supervisor's model-fault path
@@ -630,11 +637,59 @@ class Pipeline:
         """Stage 2 for prepared ticks in order, `scored` holding the model's rows for their
         windows (None: the model failed on them). Each stage takes the whole batch in turn:
         none reads a later stage's output of the same tick."""
+        if self._supervisor_kernel is not None:
+            return self._decide_batch_kernel(pending, scored)
         decide = self.decide
         rows = scored.tolist() if scored is not None else None  # Python floats, once per batch
         return [
             decide(p, rows[p.window_row] if rows is not None and p.window_row is not None else None)
             for p in pending
+        ]
+
+    def use_supervisor_kernel(self, kernel: SuperviseKernel) -> None:
+        """Decide batches with the supervisor as an array kernel (replay of a log: one call a
+        batch; `kernel` is core.supervisor_kernel.supervise or its compiled form), the
+        supervisor's configuration as it is. Before the first tick: the kernel's state is
+        then the supervisor's, and decide() goes through it too."""
+        if self.counters.ticks:
+            raise RuntimeError("use_supervisor_kernel: the pipeline has already ticked")
+        self._supervisor_kernel = SupervisorKernel(self.supervisor.config, kernel)
+
+    def _decide_batch_kernel(
+        self, pending: Sequence[PreparedTick], scored: np.ndarray | None
+    ) -> list[TickResult]:
+        """decide_batch with the supervisor kernel: the model's outcomes of every tick, the
+        supervisor over all of them in one call, then _act tick by tick."""
+        kernel = self._supervisor_kernel
+        assert kernel is not None
+        n = len(pending)
+        t = np.empty(n)
+        given = np.zeros(n, dtype=np.bool_)
+        inputs_ok = np.zeros(n, dtype=np.bool_)
+        input_fault = np.empty(n, dtype=np.int64)
+        probabilities = np.full((n, 3), np.nan)  # a window without an answer: the model fault
+        faults: list[FaultCode | None] = []
+        rows: list[int] = []
+        windows: list[int] = []
+        for i, p in enumerate(pending):
+            row = p.window_row
+            fault, ok = self._model_outcome(p, scored is not None)
+            t[i] = p.sample_t
+            inputs_ok[i] = ok
+            input_fault[i] = fault if fault is not None else FaultCode.INPUT_INVALID
+            faults.append(fault)
+            if row is not None:
+                given[i] = True
+                if scored is not None:
+                    rows.append(i)
+                    windows.append(row)
+        if rows:
+            probabilities[rows] = scored[windows]  # type: ignore[index]
+        supervised = kernel.run(t, given, probabilities, inputs_ok, input_fault)
+        act = self._act
+        return [
+            act(p, fault, bool(ok), s)
+            for p, fault, ok, s in zip(pending, faults, inputs_ok.tolist(), supervised, strict=True)
         ]
 
     @staticmethod

@@ -193,13 +193,23 @@ def reader_name(name: str) -> str:
 
 def pipeline_for(settings: Settings, model: str | Path | None, reader: str = "arrays") -> Pipeline:
     """The Pipeline a reader replays with (StartupError as build_pipeline raises it): the
-    array reader's builds its windows per batch on arrays (feeds.ArrayFeed)."""
+    array reader's builds its windows per batch on arrays (feeds.ArrayFeed) and decides
+    each batch's supervisor in one kernel call."""
     from can_gateway.gateway.runtime import build_pipeline
 
     if reader_name(reader) == "arrays":
         from can_gateway.replay.arrays import BATCH_WINDOWS
 
-        return build_pipeline(settings, model, array_feed=True, max_batch=BATCH_WINDOWS)
+        pipeline = build_pipeline(settings, model, array_feed=True, max_batch=BATCH_WINDOWS)
+        # The frame reader runs the code live runs; this one the compiled kernels when
+        # numba is there (replay/jit.py), which the engine comparison and the golden logs
+        # hold to it.
+        from can_gateway.replay.jit import compiled_supervise
+
+        kernel = compiled_supervise()
+        if kernel is not None:
+            pipeline.use_supervisor_kernel(kernel)
+        return pipeline
     return build_pipeline(settings, model)
 
 

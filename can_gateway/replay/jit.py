@@ -3,46 +3,38 @@
 Replay and fleet decide thousands of samples a call, where a compiled kernel pays for
 its import and load (about 1 s and 70 MB, docs/design.md "Per-sample kernels"); the live
 service never imports this module. Without numba, or with CAN_GATEWAY_KERNELS=python,
-the same kernels run interpreted with the same answers, only slower.
+replay runs the core's objects (the kernels' specification, the same answers); the
+kernels run interpreted only in the tests that hold them to it.
 `can-gateway --version` says which.
 """
 
 from __future__ import annotations
 
 import functools
-import os
-from typing import Any
+from typing import cast
 
-from can_gateway.core.supervisor_kernel import SuperviseKernel, supervise
+import numpy as np
 
-ENV = "CAN_GATEWAY_KERNELS"
-
-
-def numba_version() -> str | None:
-    """numba's version when the compiled kernels are in use, else None."""
-    if os.environ.get(ENV, "").strip().lower() == "python":
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return str(numba.__version__)
-
-
-def kernels_description() -> str:
-    """One line for --version: which kernels replay runs."""
-    version = numba_version()
-    if version is None:
-        return "replay kernels: interpreted (numba not installed or CAN_GATEWAY_KERNELS=python)"
-    return f"replay kernels: compiled (numba {version})"
+from can_gateway import kernel_compiler
+from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel, supervise
 
 
 @functools.cache
-def compiled_supervise() -> SuperviseKernel:
-    """core.supervisor_kernel.supervise compiled (cached on disk), or itself without numba."""
-    if numba_version() is None:
-        return supervise
+def compiled_supervise() -> SuperviseKernel | None:
+    """core.supervisor_kernel.supervise compiled (cached on disk) and loaded, or None
+    without numba: interpreted, the kernel is slower than the object it restates
+    (measured: docs/design.md), so replay then runs PhaseSupervisor itself."""
+    if kernel_compiler() is None:
+        return None
     import numba
 
-    compiled: Any = numba.njit(cache=True, nogil=True)(supervise)
-    return compiled  # type: ignore[no-any-return]
+    kernel = cast(SuperviseKernel, numba.njit(cache=True, nogil=True)(supervise))
+    # Compile or load it now, at start-up, with the argument types of every later call.
+    SupervisorKernel(kernel=kernel).run(
+        np.empty(0),
+        np.empty(0, np.bool_),
+        np.empty((0, 3)),
+        np.empty(0, np.bool_),
+        np.empty(0, np.int64),
+    )
+    return kernel
