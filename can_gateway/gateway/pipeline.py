@@ -347,7 +347,7 @@ class Pipeline:
         self._node_started = False
         self._node_faults: frozenset[FaultCode] | None = None  # last handed to set_faults
         self._network_in: list[tuple[float, int, bytes]] = []
-        self.node_events: list[Event] = []  # kept apart from `events`: see drain_events
+        self.decide_events: list[Event] = []  # made in decide, apart from `events`: drain_events
         # Sees each 50 Hz sample as it came off the bus, before calibration (None: invalid).
         self._on_sample = on_sample
         # Per-machine calibration (settings [calibration]): (gain, offset) per input, or None.
@@ -819,7 +819,7 @@ class Pipeline:
             try:
                 out += node.on_frame(t, can_id, data)
             except Exception as exc:  # one odd frame must never take the gateway down
-                self.node_events.append(
+                self.decide_events.append(
                     Event(t, "j1939_frame_error", {"error": f"{type(exc).__name__}: {exc}"})
                 )
         faults = set()
@@ -843,7 +843,7 @@ class Pipeline:
             kinds = self.counters.network_events
             for event in events:
                 kinds[event.kind.value] = kinds.get(event.kind.value, 0) + 1
-                self.node_events.append(node_event(event))
+                self.decide_events.append(node_event(event))
         return FaultCode.ADDRESS_LOST in node.active_faults
 
     def _update_accel(self, speed_kmh: float) -> None:
@@ -894,11 +894,12 @@ class Pipeline:
         return source == node.address
 
     def drain_events(self) -> list[Event]:
-        """The events since the last call, by time. The node's events (made in decide) and
-        the others (mostly made in prepare, which in a replay batch runs ahead of decide)
-        are queued apart and merged here, so both replay engines give the same order."""
+        """The events since the last call, by time. Those made in decide (the J1939 node's,
+        stamped with their tick's time) and the others (mostly made in prepare, which in a
+        replay batch runs ahead of decide) are queued apart and merged here, so both replay
+        engines give the same order."""
         events, self.events = self.events, []
-        if not self.node_events:
+        if not self.decide_events:
             return events
-        node_events, self.node_events = self.node_events, []
-        return list(heapq.merge(events, node_events, key=lambda e: e.t))
+        decide_events, self.decide_events = self.decide_events, []
+        return list(heapq.merge(events, decide_events, key=lambda e: e.t))
