@@ -229,3 +229,35 @@ def test_fleet_rebuilds_each_cycles_energy_from_the_decisions() -> None:
     c = counts.cycles[0]
     assert c.cycle_s == pytest.approx(4 + 8 + 3 + 4 + 0.1 + 6)
     assert c.energy_kj == pytest.approx(0.25 * round(c.cycle_s / P), abs=0.02)
+
+
+def test_the_pipeline_counts_the_cycles_of_its_decisions_as_they_come() -> None:
+    """Replay of the golden two-cycle log: one y_cycle event when the second cycle's
+    loading stands, timed as the tracker over the decisions times it; both cycles counted
+    as fleet counts them; the truth has two, about as long."""
+    from pathlib import Path
+
+    from can_gateway.analysis.truth import read_truth
+    from can_gateway.config import Settings
+    from can_gateway.replay import pipeline_for, replay_log
+
+    inputs = Path(__file__).parent / "golden" / "inputs"
+    pipeline = pipeline_for(Settings(), None, "arrays")
+    decisions = []
+    stats = replay_log(pipeline, inputs / "clean.log", on_decision=decisions.append)
+    events = [e for e in stats.events if e.name == "y_cycle"]
+    offline = track_cycles([d.t for d in decisions], [PHASE[d.phase] for d in decisions])
+    assert pipeline.counters.y_cycles == len(events) == 1
+    assert pipeline.cycles.completed == len(offline.cycles) == 2
+    first = offline.cycles[0]
+    assert events[0].detail["cycle_s"] == round(first.cycle_s, 2)
+    assert events[0].detail["start_t"] == round(first.start_t, 3)
+    assert events[0].detail["loadings"] == first.loadings
+    assert events[0].t > first.end_t  # told once the next loading has stood its minimum
+    t, phase = read_truth(inputs / "truth.csv")
+    truth = track_cycles(t, [PHASE[p] for p in phase])
+    assert len(truth.cycles) == 2
+    assert abs(truth.cycles[0].cycle_s - first.cycle_s) < 1.0
+
+
+PHASE = {"travel": TRAVEL, "loading": LOADING, "unloading": UNLOADING, "unknown": UNKNOWN}

@@ -208,7 +208,7 @@ def print_summary(pipeline: Pipeline, stats: ReplayStats, stream: IO[str]) -> No
         for name, n in sorted(c.phase_ticks.items(), key=lambda kv: -kv[1])
     ]
     print("time per phase: " + ", ".join(parts), file=stream)
-    if getattr(pipeline, "ood_guard", None) is not None:
+    if pipeline.ood_guard is not None:
         ood = c.out_of_distribution
         print(
             f"out of distribution: {ood} decisions ({100 * ood / total:.1f} %), "
@@ -220,5 +220,17 @@ def print_summary(pipeline: Pipeline, stats: ReplayStats, stream: IO[str]) -> No
         f"log {stats.log_s:.1f} s replayed in {stats.wall_s:.2f} s: {speed:.0f}x real time",
         file=stream,
     )
-    for event in stats.events[:EVENTS_SHOWN]:
+    # as fleet counts them: every cycle whose unloading was seen, the last one included
+    completed = pipeline.cycles.completed
+    if completed:
+        timed = [
+            e.detail["cycle_s"]
+            for e in stats.events
+            if e.name == "y_cycle" and e.detail["cycle_s"] is not None
+        ]
+        mean = f", mean cycle time {sum(timed) / len(timed):.1f} s" if timed else ""
+        print(f"Y cycles: {completed}{mean}", file=stream)
+    # one y_cycle event per cycle: counted above, not listed, so the faults stay in view
+    shown = [e for e in stats.events if e.name != "y_cycle"]
+    for event in shown[:EVENTS_SHOWN]:
         print(f"event at {event.t:.3f}: {event.name} {event.detail}", file=stream)

@@ -69,6 +69,7 @@ from can_gateway.core.contracts import (
     Rejected,
     RejectReason,
 )
+from can_gateway.core.cycles import Cycle, CycleTracker
 from can_gateway.core.energy import RegenAccount, ShaftParams
 from can_gateway.core.features import FeatureSpec
 from can_gateway.core.j1939 import (
@@ -266,6 +267,7 @@ class PipelineCounters:
 
     clock_events: dict[str, int] = field(default_factory=dict)
     network_events: dict[str, int] = field(default_factory=dict)  # J1939 node events by kind
+    y_cycles: int = 0  # Y cycles completed (core/cycles.py: loading, re-digs merged, unloading)
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -348,6 +350,7 @@ class Pipeline:
         self._node_faults: frozenset[FaultCode] | None = None  # last handed to set_faults
         self._network_in: list[tuple[float, int, bytes]] = []
         self.decide_events: list[Event] = []  # made in decide, apart from `events`: drain_events
+        self.cycles = CycleTracker()  # the Y cycles of the decisions (a y_cycle event each)
         # Sees each 50 Hz sample as it came off the bus, before calibration (None: invalid).
         self._on_sample = on_sample
         # Per-machine calibration (settings [calibration]): (gain, offset) per input, or None.
@@ -779,6 +782,11 @@ class Pipeline:
             fault_label,
             recovered_kj,
         )
+        # Y cycles of the decisions as they come (core/cycles.py, as fleet counts them), the
+        # energy so far from the account; an event when one completes, at this tick's time.
+        cycle = self.cycles.step(decision.t, phase_value, account.total_energy_j / 1e3)
+        if cycle is not None:
+            self._on_cycle(prepared.t, cycle)
         if not may_command:  # the claim does not stand: decided, not sent
             self.counters.commands_held += 1 if engine is None else 2
             return TickResult(decision, None, None, tuple(network))
@@ -796,6 +804,19 @@ class Pipeline:
         if network:
             return TickResult(decision, frame, engine_frame, tuple(network))
         return TickResult(decision, frame, engine_frame)
+
+    def _on_cycle(self, t: float, cycle: Cycle) -> None:
+        self.counters.y_cycles += 1
+        detail: dict[str, object] = {
+            "start_t": round(cycle.start_t, 3),
+            "cycle_s": _rounded(cycle.cycle_s, 2),
+            "loading_s": round(cycle.loading_s, 2),
+            "loadings": cycle.loadings,
+            "loaded_travel_s": round(cycle.loaded_travel_s, 2),
+            "unloading_s": _rounded(cycle.unloading_s, 2),
+            "energy_kj": _rounded(cycle.energy_kj, 2),
+        }
+        self.decide_events.append(Event(t, "y_cycle", detail))
 
     def _run_node(
         self,
@@ -903,3 +924,7 @@ class Pipeline:
             return events
         decide_events, self.decide_events = self.decide_events, []
         return list(heapq.merge(events, decide_events, key=lambda e: e.t))
+
+
+def _rounded(value: float | None, digits: int) -> float | None:
+    return None if value is None else round(value, digits)
