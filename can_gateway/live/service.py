@@ -61,6 +61,8 @@ RESTAMP_BEHIND_S = 60.0
 HEALTHY_AFTER_S = 5.0  # a bus open this long resets the reconnect backoff
 READ_BURST = 256  # frames read per readiness callback before yielding to the loop
 METRICS_EVERY_TICKS = 25
+# Events of normal work, logged at info (the rest are warnings: faults, clock steps, ...)
+ROUTINE_EVENTS = frozenset({"y_cycle"})
 # After a stall, this long on the event loop before the owed ticks: a SIGTERM that came
 # meanwhile waits in asyncio's self-pipe and needs a loop pass or two to reach _on_signal.
 STOP_CHECK_S = 0.001
@@ -485,7 +487,8 @@ class GatewayService:
                 self.on_tick(result)
         self.last_progress = time.monotonic()
         for event in self.pipeline.drain_events():
-            self.log.warning(event.name, t=round(event.t, 3), **event.detail)
+            log = self.log.info if event.name in ROUTINE_EVENTS else self.log.warning
+            log(event.name, t=round(event.t, 3), **event.detail)
 
     def _claim_pending(self) -> bool:
         """Less than CLAIM_WAIT_S on our clock since our Address Claimed for a new address
