@@ -87,6 +87,7 @@ from can_gateway.core.signals import (
 )
 from can_gateway.core.strategy import (
     OVERRIDE_OFF,
+    EngineRequest,
     EngineSpeedRequest,
     RegenStrategy,
     Strategy,
@@ -170,6 +171,19 @@ def node_event(event: NodeEvent) -> Event:
     if event.contender is not None:
         detail["contender_name"] = f"{event.contender.to_int():#018x}"
     return Event(event.t, f"j1939_{event.kind.value}", detail)
+
+
+class _Acted(NamedTuple):
+    """A tick after the strategy and the J1939 node: what the later stages take."""
+
+    supervised: SupervisedPhase
+    fault: FaultCode | None
+    phase_value: int
+    regen: bool
+    power: float  # kW sent as the power limit (0 without RegenEnable)
+    may_command: bool  # the node's claim stands (or there is no node)
+    address: int | None  # the node's address after this tick (None: none, or no node)
+    network: list[tuple[int, bytes]]  # the node's frames of this tick
 
 
 class PreparedTick(NamedTuple):
@@ -712,9 +726,45 @@ class Pipeline:
         inputs_ok: bool,
         supervised: SupervisedPhase,
     ) -> TickResult:
-        """After the supervisor: strategy, J1939 node, TSC1, energy account, the decision and
-        its commands."""
-        valid = prepared.valid
+        """After the supervisor, for one tick: _act_batch of one."""
+        return self._act_batch((prepared,), (fault,), (inputs_ok,), (supervised,))[0]
+
+    def _act_batch(
+        self,
+        pending: Sequence[PreparedTick],
+        faults: Sequence[FaultCode | None],
+        inputs_ok: Sequence[bool],
+        supervised: Sequence[SupervisedPhase],
+    ) -> list[TickResult]:
+        """After the supervisor, stage by stage over the ticks in order: strategy and the
+        J1939 node, TSC1, the energy account, then the decisions and their commands. No
+        stage reads a later one's output of the same tick, so each may take the batch."""
+        acted = [
+            self._strategy_and_node(p, f, ok, s)
+            for p, f, ok, s in zip(pending, faults, inputs_ok, supervised, strict=True)
+        ]
+        engine_request = self.engine_request
+        engines = (
+            [
+                engine_request.step(p.sample_t, a.regen, a.power)
+                for p, a in zip(pending, acted, strict=True)
+            ]
+            if engine_request is not None
+            else [None] * len(pending)
+        )
+        energies = self._account(pending, acted, engines)
+        return [
+            self._decision_and_commands(p, a, e, kj)
+            for p, a, e, kj in zip(pending, acted, engines, energies, strict=True)
+        ]
+
+    def _strategy_and_node(
+        self,
+        prepared: PreparedTick,
+        fault: FaultCode | None,
+        inputs_ok: bool,
+        supervised: SupervisedPhase,
+    ) -> _Acted:
         ood = prepared.ood
         sample_t = prepared.sample_t
         if fault is None:
@@ -736,15 +786,53 @@ class Pipeline:
             fault = fault or FaultCode.BUS_FAULT
         network: list[tuple[int, bytes]] = []
         may_command = True
+        address = None
         node = self.node
         if node is not None:
             address_lost = self._run_node(node, prepared, fault, ood, network)
             may_command = node.may_send_commands
+            address = node.address
             if address_lost:
                 regen = False  # no RegenEnable from a gateway without its address
                 if fault is None or FAULT_DTCS.get(fault) is None:  # low_confidence, starting
                     fault = FaultCode.ADDRESS_LOST
+        power = float(command.power_limit_kw) if regen else 0.0
+        return _Acted(supervised, fault, phase_value, regen, power, may_command, address, network)
 
+    def _account(
+        self,
+        pending: Sequence[PreparedTick],
+        acted: Sequence[_Acted],
+        engines: Sequence[EngineRequest | None],
+    ) -> list[tuple[float, float]]:
+        """The energy account over the ticks: (cycle J, total J) after each."""
+        account = self.regen_account
+        out = []
+        for p, a, engine in zip(pending, acted, engines, strict=True):
+            account.update(
+                p.sample_t,
+                _LABELS[a.phase_value],
+                a.regen,
+                p.speed_kmh / 3.6 if p.valid else None,
+                a.power * 1e3,
+                engine.speed_rpm if engine is not None and engine.mode else None,
+            )
+            out.append((account.cycle_energy_j, account.total_energy_j))
+        return out
+
+    def _decision_and_commands(
+        self,
+        prepared: PreparedTick,
+        acted: _Acted,
+        engine: EngineRequest | None,
+        energy_j: tuple[float, float],
+    ) -> TickResult:
+        supervised = acted.supervised
+        phase_value = acted.phase_value
+        fault = acted.fault
+        regen = acted.regen
+        power = acted.power
+        network = acted.network
         phase = _PHASES[phase_value]
         label = _LABELS[phase_value]
         confidence = float(supervised.confidence) if phase_value == supervised.phase else 0.0
@@ -756,23 +844,9 @@ class Pipeline:
         if fault_label is not None:
             faults = self.counters.fault_ticks
             faults[fault_label] = faults.get(fault_label, 0) + 1
-        power = float(command.power_limit_kw) if regen else 0.0
-        engine = (
-            self.engine_request.step(sample_t, regen, power)
-            if self.engine_request is not None
-            else None
-        )
-        account = self.regen_account
-        account.update(
-            sample_t,
-            label,
-            regen,
-            prepared.speed_kmh / 3.6 if valid else None,
-            power * 1e3,
-            engine.speed_rpm if engine is not None and engine.mode else None,
-        )
+        cycle_j, total_j = energy_j
         # The frame carries the decision's value (rounded once), so the two always agree.
-        recovered_kj = round(account.cycle_energy_j / 1e3, 2)
+        recovered_kj = round(cycle_j / 1e3, 2)
         decision = Decision(
             supervised.t,  # the sample decided: sample_t less the supervisor's lag
             label,
@@ -784,13 +858,16 @@ class Pipeline:
         )
         # Y cycles of the decisions as they come (core/cycles.py, as fleet counts them), the
         # energy so far from the account; an event when one completes, at this tick's time.
-        cycle = self.cycles.step(decision.t, phase_value, account.total_energy_j / 1e3)
+        cycle = self.cycles.step(decision.t, phase_value, total_j / 1e3)
         if cycle is not None:
             self._on_cycle(prepared.t, cycle)
-        if not may_command:  # the claim does not stand: decided, not sent
+        commands = self.commands
+        address = acted.address
+        if address is not None and address != commands.source_address:
+            commands.set_source(address)  # commands follow the node to its new address
+        if not acted.may_command:  # the claim does not stand: decided, not sent
             self.counters.commands_held += 1 if engine is None else 2
             return TickResult(decision, None, None, tuple(network))
-        commands = self.commands
         frame = commands.phase_command(
             prepared.t,
             phase,
@@ -856,9 +933,6 @@ class Pipeline:
             out += node.set_faults(t, given)
         out += node.poll(t)
         self.counters.network_out += len(out) - sent
-        address = node.address
-        if address is not None and address != self.commands.source_address:
-            self.commands.set_source(address)  # commands follow the node to its new address
         events = node.events()
         if events:
             kinds = self.counters.network_events
@@ -923,8 +997,15 @@ class Pipeline:
         if not self.decide_events:
             return events
         decide_events, self.decide_events = self.decide_events, []
-        return list(heapq.merge(events, decide_events, key=lambda e: e.t))
+        # decide's stages each take a batch in turn: by time again (stable: a tick's own
+        # events keep their order)
+        decide_events.sort(key=_event_time)
+        return list(heapq.merge(events, decide_events, key=_event_time))
 
 
 def _rounded(value: float | None, digits: int) -> float | None:
     return None if value is None else round(value, digits)
+
+
+def _event_time(event: Event) -> float:
+    return event.t
