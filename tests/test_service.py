@@ -383,6 +383,21 @@ def test_metrics_follow_the_pipeline(model_path):
     assert any(k.startswith("can_gateway_phase_duration_seconds_count") for k in samples)
 
 
+def test_every_metric_row_makes_the_attribute_declared_for_it() -> None:
+    from prometheus_client import Counter, Gauge, Histogram
+
+    from can_gateway.live.metrics import _METRICS, Metrics
+
+    declared = Metrics.__annotations__  # postponed: the class names as strings
+    rows = {row[0]: row[1] for row in _METRICS}
+    assert set(rows) == set(declared)
+    metrics = Metrics()
+    kinds = {"counter": Counter, "gauge": Gauge, "histogram": Histogram}
+    for attribute, kind in rows.items():
+        assert declared[attribute] == kinds[kind].__name__, attribute
+        assert type(getattr(metrics, attribute)) is kinds[kind], attribute
+
+
 def test_a_dbc_without_the_models_signals_refuses_to_start(tmp_path, model_path):
     from can_gateway.gateway.runtime import StartupError
 

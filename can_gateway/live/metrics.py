@@ -10,114 +10,210 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from prometheus_client import Counter, Gauge, Histogram
+
     from can_gateway.gateway.pipeline import Pipeline
+
+
+# One row a metric, in the order they are registered (the endpoint lists them so):
+# (attribute, kind, name, help, labels, histogram buckets or None: the default ones).
+_METRICS: tuple[tuple[str, str, str, str, tuple[str, ...], tuple[float, ...] | None], ...] = (
+    ("frames_in", "counter", "can_gateway_frames_in", "CAN frames received", (), None),
+    ("frames_out", "counter", "can_gateway_frames_out", "Commands sent on the bus", (), None),
+    (
+        "rejected",
+        "counter",
+        "can_gateway_frames_rejected",
+        "Received frames rejected, by reason",
+        ("reason",),
+        None,
+    ),
+    (
+        "queue_drops",
+        "counter",
+        "can_gateway_queue_drops",
+        "Received frames dropped because the queue was full",
+        (),
+        None,
+    ),
+    (
+        "tx_drops",
+        "counter",
+        "can_gateway_tx_drops",
+        "Commands not sent, by reason",
+        ("reason",),
+        None,
+    ),
+    (
+        "stale_commands",
+        "counter",
+        "can_gateway_stale_commands_skipped",
+        "Commands of ticks owed after a stall, not sent because a newer tick's was",
+        (),
+        None,
+    ),
+    ("error_frames", "counter", "can_gateway_error_frames", "Bus error frames received", (), None),
+    (
+        "reconnects",
+        "counter",
+        "can_gateway_bus_reconnects",
+        "Bus reopened after it went away",
+        (),
+        None,
+    ),
+    (
+        "decisions",
+        "counter",
+        "can_gateway_decisions",
+        "Decisions (50 Hz ticks), by phase",
+        ("phase",),
+        None,
+    ),
+    (
+        "decision_faults",
+        "counter",
+        "can_gateway_decision_faults",
+        "Decisions with a fault, by fault code (out_of_distribution, input_timeout, ...)",
+        ("fault",),
+        None,
+    ),
+    (
+        "out_of_distribution",
+        "gauge",
+        "can_gateway_out_of_distribution",
+        "1 while the inputs are outside the model's training envelope",
+        (),
+        None,
+    ),
+    (
+        "inference",
+        "histogram",
+        "can_gateway_inference_seconds",
+        "Model inference time per window",
+        (),
+        (5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2),
+    ),
+    (
+        "phase_duration",
+        "histogram",
+        "can_gateway_phase_duration_seconds",
+        "How long each supervised phase lasted",
+        ("phase",),
+        (0.5, 1, 2, 3, 5, 8, 13, 20, 40, 90),
+    ),
+    ("bus_up", "gauge", "can_gateway_bus_up", "1 while the bus is open", (), None),
+    (
+        "recovered_energy",
+        "gauge",
+        "can_gateway_recovered_energy_joules",
+        "Estimated energy recovered by regeneration since start",
+        (),
+        None,
+    ),
+    (
+        "recovered_energy_cycle",
+        "gauge",
+        "can_gateway_recovered_energy_cycle_joules",
+        "Estimated energy recovered in the current Y cycle",
+        (),
+        None,
+    ),
+    (
+        "commands_held",
+        "counter",
+        "can_gateway_commands_held",
+        "GW_PhaseCommand/TSC1 frames decided but not sent: the J1939 claim did not stand "
+        "(250 ms after its Address Claimed, on the tick clock or on the wire)",
+        (),
+        None,
+    ),
+    (
+        "network_frames_in",
+        "counter",
+        "can_gateway_j1939_frames_in",
+        "J1939 network-management frames received (Address Claimed, Request, ...)",
+        (),
+        None,
+    ),
+    (
+        "network_frames_out",
+        "counter",
+        "can_gateway_j1939_frames_out",
+        "Frames the J1939 node sent (Address Claimed, answers, NACK, DM1, BAM)",
+        (),
+        None,
+    ),
+    (
+        "network_events",
+        "counter",
+        "can_gateway_j1939_events",
+        "J1939 node events, by kind (claiming, claim_stands, address_lost, ...)",
+        ("kind",),
+        None,
+    ),
+    (
+        "j1939_address",
+        "gauge",
+        "can_gateway_j1939_address",
+        "The J1939 address the gateway holds or claims (-1: none)",
+        (),
+        None,
+    ),
+    (
+        "j1939_claimed",
+        "gauge",
+        "can_gateway_j1939_claimed",
+        "1 while the gateway's address claim stands (commands may go out)",
+        (),
+        None,
+    ),
+)
 
 
 class Metrics:
     """Counters, a latency histogram and phase durations in their own registry."""
 
+    # Made from _METRICS in __init__; declared here for the type checker.
+    frames_in: Counter
+    frames_out: Counter
+    rejected: Counter
+    queue_drops: Counter
+    tx_drops: Counter
+    stale_commands: Counter
+    error_frames: Counter
+    reconnects: Counter
+    decisions: Counter
+    decision_faults: Counter
+    out_of_distribution: Gauge
+    inference: Histogram
+    phase_duration: Histogram
+    bus_up: Gauge
+    recovered_energy: Gauge
+    recovered_energy_cycle: Gauge
+    commands_held: Counter
+    network_frames_in: Counter
+    network_frames_out: Counter
+    network_events: Counter
+    j1939_address: Gauge
+    j1939_claimed: Gauge
+
     def __init__(self) -> None:
         from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
         self.registry = CollectorRegistry()
-        r = self.registry
-        self.frames_in = Counter("can_gateway_frames_in", "CAN frames received", registry=r)
-        self.frames_out = Counter("can_gateway_frames_out", "Commands sent on the bus", registry=r)
-        self.rejected = Counter(
-            "can_gateway_frames_rejected",
-            "Received frames rejected, by reason",
-            ["reason"],
-            registry=r,
-        )
-        self.queue_drops = Counter(
-            "can_gateway_queue_drops",
-            "Received frames dropped because the queue was full",
-            registry=r,
-        )
-        self.tx_drops = Counter(
-            "can_gateway_tx_drops", "Commands not sent, by reason", ["reason"], registry=r
-        )
-        self.stale_commands = Counter(
-            "can_gateway_stale_commands_skipped",
-            "Commands of ticks owed after a stall, not sent because a newer tick's was",
-            registry=r,
-        )
-        self.error_frames = Counter(
-            "can_gateway_error_frames", "Bus error frames received", registry=r
-        )
-        self.reconnects = Counter(
-            "can_gateway_bus_reconnects", "Bus reopened after it went away", registry=r
-        )
-        self.decisions = Counter(
-            "can_gateway_decisions", "Decisions (50 Hz ticks), by phase", ["phase"], registry=r
-        )
-        self.decision_faults = Counter(
-            "can_gateway_decision_faults",
-            "Decisions with a fault, by fault code (out_of_distribution, input_timeout, ...)",
-            ["fault"],
-            registry=r,
-        )
-        self.out_of_distribution = Gauge(
-            "can_gateway_out_of_distribution",
-            "1 while the inputs are outside the model's training envelope",
-            registry=r,
-        )
-        self.inference = Histogram(
-            "can_gateway_inference_seconds",
-            "Model inference time per window",
-            buckets=(5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2),
-            registry=r,
-        )
-        self.phase_duration = Histogram(
-            "can_gateway_phase_duration_seconds",
-            "How long each supervised phase lasted",
-            ["phase"],
-            buckets=(0.5, 1, 2, 3, 5, 8, 13, 20, 40, 90),
-            registry=r,
-        )
-        self.bus_up = Gauge("can_gateway_bus_up", "1 while the bus is open", registry=r)
-        self.recovered_energy = Gauge(
-            "can_gateway_recovered_energy_joules",
-            "Estimated energy recovered by regeneration since start",
-            registry=r,
-        )
-        self.recovered_energy_cycle = Gauge(
-            "can_gateway_recovered_energy_cycle_joules",
-            "Estimated energy recovered in the current Y cycle",
-            registry=r,
-        )
-        self.commands_held = Counter(
-            "can_gateway_commands_held",
-            "GW_PhaseCommand/TSC1 frames decided but not sent: the J1939 claim did not stand "
-            "(250 ms after its Address Claimed, on the tick clock or on the wire)",
-            registry=r,
-        )
-        self.network_frames_in = Counter(
-            "can_gateway_j1939_frames_in",
-            "J1939 network-management frames received (Address Claimed, Request, ...)",
-            registry=r,
-        )
-        self.network_frames_out = Counter(
-            "can_gateway_j1939_frames_out",
-            "Frames the J1939 node sent (Address Claimed, answers, NACK, DM1, BAM)",
-            registry=r,
-        )
-        self.network_events = Counter(
-            "can_gateway_j1939_events",
-            "J1939 node events, by kind (claiming, claim_stands, address_lost, ...)",
-            ["kind"],
-            registry=r,
-        )
-        self.j1939_address = Gauge(
-            "can_gateway_j1939_address",
-            "The J1939 address the gateway holds or claims (-1: none)",
-            registry=r,
-        )
-        self.j1939_claimed = Gauge(
-            "can_gateway_j1939_claimed",
-            "1 while the gateway's address claim stands (commands may go out)",
-            registry=r,
-        )
+        for attribute, kind, name, help_text, labels, buckets in _METRICS:
+            if kind == "histogram":
+                metric: Counter | Gauge | Histogram = Histogram(
+                    name,
+                    help_text,
+                    labels,
+                    buckets=buckets or Histogram.DEFAULT_BUCKETS,
+                    registry=self.registry,
+                )
+            else:
+                made = Counter if kind == "counter" else Gauge
+                metric = made(name, help_text, labels, registry=self.registry)
+            setattr(self, attribute, metric)
         self._seen: dict[str, int] = {}
         self._phase: str | None = None
         self._phase_since = 0.0
