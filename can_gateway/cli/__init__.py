@@ -107,6 +107,19 @@ def add_log_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, help=LOG_HELP)
 
 
+def add_out_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """The required `--out` of a command that writes one file or directory (`what`: its help)."""
+    parser.add_argument("--out", type=Path, required=True, help=what)
+
+
+CONFIG_HELP = "settings TOML (DBC, signal mapping), as for `run`"
+
+
+def add_config_argument(parser: argparse.ArgumentParser) -> None:
+    """`--config` of a command that reads a recording as `run` reads the bus."""
+    parser.add_argument("--config", type=Path, help=CONFIG_HELP)
+
+
 def settings_or_error(path: Path | None, **kwargs: Any) -> Settings:
     """`load_settings(path, **kwargs)`, a bad file as CliError (its one-line message)."""
     from can_gateway.config import ConfigError, load_settings

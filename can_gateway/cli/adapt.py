@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from can_gateway.cli import add_out_argument
+
 HELP = (
     "fine-tune a shipped model (or train a new one) on your labelled logs; writes "
     "DIR/NAME.onnx + sidecar for --model (needs the train extra)"
@@ -32,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         required=True,
         help="the labels CSV of the --log in the same position (t,phase rows or start,end,phase)",
     )
-    parser.add_argument("--out", type=Path, required=True, help="directory for the model")
+    add_out_argument(parser, "directory for the model")
     start = parser.add_mutually_exclusive_group()
     start.add_argument(
         "--from",

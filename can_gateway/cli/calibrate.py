@@ -11,6 +11,8 @@ import os
 import sys
 from pathlib import Path
 
+from can_gateway.cli import add_out_argument
+
 HELP = (
     "learn this machine's pressure scales from an unlabelled log: a [calibration] settings"
     " fragment for --config"
@@ -21,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "log", type=Path, help="bus log of the machine at work (any format replay reads)"
     )
-    parser.add_argument("--out", type=Path, required=True, help="TOML fragment to write")
+    add_out_argument(parser, "TOML fragment to write")
     parser.add_argument(
         "--model",
         help="the model to calibrate for (its sidecar's input_envelope); default: the shipped model",

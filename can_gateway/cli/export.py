@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from can_gateway.cli import add_out_argument
+
 HELP = "export a trained checkpoint to ONNX (+ sidecar JSON) and TorchScript"
 
 
@@ -14,9 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--checkpoint", type=Path, required=True, help="a .ckpt written by 'can-gateway train'"
     )
-    parser.add_argument(
-        "--out", type=Path, required=True, help="output base, e.g. models/crdnn_2lstm_w25"
-    )
+    add_out_argument(parser, "output base, e.g. models/crdnn_2lstm_w25")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from can_gateway.cli import add_out_argument
+
 HELP = (
     "replay many logs on Dask distributed (a LocalCluster, or --scheduler): "
     "Parquet decisions, a summary per log, report.html"
@@ -24,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="LOGS",
         help="log files, directories (searched recursively) or glob patterns; candump logs may be .gz/.xz/.zst",
     )
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    add_out_argument(parser, "output directory")
     parser.add_argument(
         "--scheduler",
         metavar="ADDRESS",

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
-from can_gateway.cli import add_log_argument
+from can_gateway.cli import add_config_argument, add_log_argument, add_out_argument
 
 if TYPE_CHECKING:
     import numpy as np
@@ -27,10 +26,8 @@ HELP = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_log_argument(parser)
-    parser.add_argument("--out", type=Path, required=True, help="labels CSV to write")
-    parser.add_argument(
-        "--config", type=Path, help="settings TOML (DBC, signal mapping), as for `run`"
-    )
+    add_out_argument(parser, "labels CSV to write")
+    add_config_argument(parser)
     parser.add_argument(
         "--form",
         choices=("segments", "rows"),

@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from can_gateway.cli import add_out_argument
+
 HELP = "PNG of signals, truth where known, raw and supervised phases along time (needs matplotlib)"
 
 PHASES = ("travel", "loading", "unloading", "unknown")
@@ -21,7 +23,7 @@ REGEN_COLOURS = {"regen on": "#c0392b", "regen off": "#eeeeee"}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("decisions", type=Path, help="decisions JSON Lines from `replay --out`")
-    parser.add_argument("--out", type=Path, required=True, help="PNG to write")
+    add_out_argument(parser, "PNG to write")
     parser.add_argument(
         "--truth", type=Path, help="simulator truth.csv: true phases and the signals"
     )

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from can_gateway.cli import add_log_argument
+from can_gateway.cli import add_config_argument, add_log_argument, add_out_argument
 
 HELP = (
     "a self-contained HTML page to review a recording: the model's inputs on one zoomable "
@@ -23,7 +23,7 @@ HELP = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_log_argument(parser)
-    parser.add_argument("--out", type=Path, required=True, help="HTML page to write")
+    add_out_argument(parser, "HTML page to write")
     parser.add_argument(
         "--labels", type=Path, help="labels CSV to review (t,phase rows or start,end,phase)"
     )
@@ -33,9 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="NAME, NAME.onnx or path: show its raw and supervised phases and faults "
         "(default: no model)",
     )
-    parser.add_argument(
-        "--config", type=Path, help="settings TOML (DBC, signal mapping), as for `run`"
-    )
+    add_config_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
