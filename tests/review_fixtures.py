@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from can_gateway.analysis.labels import write_labels
 from can_gateway.analysis.review import Review, build_review, write_review_page
@@ -57,3 +58,17 @@ def machine_hour() -> Recording:
     while len(simulate(cycles, seed=SEED).t) < HOUR_SAMPLES:
         cycles += 5
     return make_recording(directory, cycles, SEED)
+
+
+# The two recordings as module-scoped fixtures; a test module takes them with
+# `hour = review_fixtures.hour` (pytest finds a fixture by the module's name for it;
+# an import by name would read as unused to the linter).
+@pytest.fixture(scope="module")
+def hour() -> Recording:
+    return machine_hour()
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory: pytest.TempPathFactory) -> Recording:
+    """Three cycles without a model: the quick page."""
+    return make_recording(tmp_path_factory.mktemp("review-small"), 3, seed=7, model=False)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from review_fixtures import HOUR_SAMPLES, Recording, machine_hour, make_recording
+import review_fixtures
+from review_fixtures import HOUR_SAMPLES, Recording
 
 from can_gateway.analysis.labels import Labels, LabelsError, read_labels
 from can_gateway.analysis.review import (
@@ -33,14 +34,9 @@ MAX_PAGE_BYTES = 15_000_000
 TRAVEL, LOADING, UNLOADING, UNKNOWN = 0, 1, 2, 3
 
 
-@pytest.fixture(scope="module")
-def hour() -> Recording:
-    return machine_hour()
-
-
-@pytest.fixture(scope="module")
-def small(tmp_path_factory: pytest.TempPathFactory) -> Recording:
-    return make_recording(tmp_path_factory.mktemp("review-small"), 3, seed=7, model=False)
+# review_fixtures' module-scoped recordings, under the names the tests ask for
+hour = review_fixtures.hour
+small = review_fixtures.small
 
 
 def _page_data(page: str) -> dict:

@@ -15,7 +15,8 @@ from typing import Any
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
-from review_fixtures import Recording, machine_hour, make_recording
+import review_fixtures
+from review_fixtures import Recording
 
 from can_gateway.analysis.labels import Labels, read_labels
 
@@ -51,14 +52,9 @@ def browser() -> Iterator[Browser]:
         b.close()
 
 
-@pytest.fixture(scope="module")
-def hour() -> Recording:
-    return machine_hour()
-
-
-@pytest.fixture(scope="module")
-def small(tmp_path_factory: pytest.TempPathFactory) -> Recording:
-    return make_recording(tmp_path_factory.mktemp("review-small"), 3, seed=7, model=False)
+# review_fixtures' module-scoped recordings, under the names the tests ask for
+hour = review_fixtures.hour
+small = review_fixtures.small
 
 
 def _open(browser: Browser, page_path: Path) -> tuple[Page, list[str], float, float]:
