@@ -5,6 +5,7 @@ unchanged; undo, split and merge; decimation keeps every extreme; a screenshot i
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import time
@@ -57,18 +58,23 @@ hour = review_fixtures.hour
 small = review_fixtures.small
 
 
-def _open(browser: Browser, page_path: Path) -> tuple[Page, list[str], float, float]:
-    """A fresh page of `page_path`: the page, its console messages and page errors, the wall
-    time from navigation to window.reviewReady, and the page's own (performance.now())."""
+@contextlib.contextmanager
+def _open(browser: Browser, page_path: Path) -> Iterator[tuple[Page, list[str], float, float]]:
+    """A fresh page of `page_path`, closed after the block: the page, its console messages and
+    page errors, the wall time from navigation to window.reviewReady, and the page's own
+    (performance.now())."""
     page = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
-    messages: list[str] = []
-    page.on("console", lambda m: messages.append(f"{m.type}: {m.text}"))
-    page.on("pageerror", lambda e: messages.append(f"pageerror: {e}"))
-    t0 = time.monotonic()
-    page.goto(page_path.as_uri())
-    page.wait_for_function("window.reviewReady === true", timeout=60_000)
-    wall_ms = 1000 * (time.monotonic() - t0)
-    return page, messages, wall_ms, float(page.evaluate("window.reviewReadyMs"))
+    try:
+        messages: list[str] = []
+        page.on("console", lambda m: messages.append(f"{m.type}: {m.text}"))
+        page.on("pageerror", lambda e: messages.append(f"pageerror: {e}"))
+        t0 = time.monotonic()
+        page.goto(page_path.as_uri())
+        page.wait_for_function("window.reviewReady === true", timeout=60_000)
+        wall_ms = 1000 * (time.monotonic() - t0)
+        yield page, messages, wall_ms, float(page.evaluate("window.reviewReadyMs"))
+    finally:
+        page.close()
 
 
 def _export(page: Page, directory: Path, name: str = "exported.csv") -> Path:
@@ -123,8 +129,7 @@ def _pick(labels: Labels) -> tuple[int, int]:
 
 
 def test_one_machine_hour_loads_within_3_s(browser: Browser, hour: Recording) -> None:
-    page, messages, wall_ms, ready_ms = _open(browser, hour.page)
-    try:
+    with _open(browser, hour.page) as (page, messages, wall_ms, ready_ms):
         print(
             f"\none machine hour ({hour.review.samples.t.size} samples, "
             f"{hour.page_bytes / 1e6:.2f} MB): ready {ready_ms:.0f} ms after navigation "
@@ -134,15 +139,12 @@ def test_one_machine_hour_loads_within_3_s(browser: Browser, hour: Recording) ->
         assert messages == []
         assert page.evaluate("window.review.samples") == hour.review.samples.t.size
         assert page.evaluate("window.review.disagreements") == len(hour.review.disagreements)
-    finally:
-        page.close()
 
 
 def test_the_whole_hour_is_decimated_to_its_extremes_per_pixel(
     browser: Browser, hour: Recording
 ) -> None:
-    page, _, _, _ = _open(browser, hour.page)
-    try:
+    with _open(browser, hour.page) as (page, _, _, _):
         samples = hour.review.samples
         for k, name in enumerate(("BucketCylPressureDiff", "VehicleSpeed", "DirectionSelector")):
             shown: dict[str, Any] = page.evaluate("k => window.review.shown(k)", k)
@@ -154,8 +156,6 @@ def test_the_whole_hour_is_decimated_to_its_extremes_per_pixel(
         _view(page, t0, t0 + 4.0)
         shown = page.evaluate("window.review.shown(0)")
         assert 200 <= shown["points"] <= 204
-    finally:
-        page.close()
 
 
 def test_a_dragged_boundary_and_a_changed_phase_are_the_only_changes_exported(
@@ -163,8 +163,7 @@ def test_a_dragged_boundary_and_a_changed_phase_are_the_only_changes_exported(
 ) -> None:
     before = read_labels(hour.labels)
     k, j = _pick(before)
-    page, messages, _, _ = _open(browser, hour.page)
-    try:
+    with _open(browser, hour.page) as (page, messages, _, _):
         b = float(before.end[k])
         _view(page, b - 4.0, b + 6.0)  # ~100 px a second: a pixel is less than a sample
         _drag(page, b, b + 2.0)
@@ -183,8 +182,6 @@ def test_a_dragged_boundary_and_a_changed_phase_are_the_only_changes_exported(
             page.screenshot(path=str(ROOT / "docs" / "img" / "review.png"))
         print(f"\nscreenshot: {shot}")
         assert messages == []
-    finally:
-        page.close()
     assert exported.read_text(encoding="utf-8").splitlines()[0] == "start,end,phase"
     after = read_labels(exported)
     assert len(after) == len(before)
@@ -211,12 +208,9 @@ def test_a_dragged_boundary_and_a_changed_phase_are_the_only_changes_exported(
 def test_export_without_edits_is_the_labels_read(
     browser: Browser, hour: Recording, tmp_path: Path
 ) -> None:
-    page, messages, _, _ = _open(browser, hour.page)
-    try:
+    with _open(browser, hour.page) as (page, messages, _, _):
         exported = _export(page, tmp_path)
         assert messages == []
-    finally:
-        page.close()
     assert _same(read_labels(exported), read_labels(hour.labels))
 
 
@@ -238,11 +232,8 @@ def test_a_rows_file_round_trips_to_the_same_label_at_every_sample(
     )
     page_path = tmp_path / "rows.html"
     write_review_page(page_path, build_review(small.log, labels=rows))
-    page, _, _, _ = _open(browser, page_path)
-    try:
+    with _open(browser, page_path) as (page, _, _, _):
         exported = _export(page, tmp_path)
-    finally:
-        page.close()
     back = read_labels(exported)
     assert len(back) == len(segments)
     assert np.array_equal(back.at(small.t), read_labels(rows).at(small.t))
@@ -272,11 +263,8 @@ def test_times_of_full_float64_precision_round_trip_bit_for_bit(
     assert len({len(repr(x)) for x in written.start}) > 1  # not all of one short form
     page_path = tmp_path / "odd.html"
     write_review_page(page_path, build_review(small.log, labels=odd))
-    page, _, _, _ = _open(browser, page_path)
-    try:
+    with _open(browser, page_path) as (page, _, _, _):
         exported = _export(page, tmp_path)
-    finally:
-        page.close()
     assert _same(read_labels(exported), written)
 
 
@@ -286,8 +274,7 @@ def test_split_merge_and_undo_with_the_keyboard(
     before = read_labels(small.labels)
     k = int(np.argmax((before.end - before.start)[:-1]))  # the longest segment but the last
     s, e = float(before.start[k]), float(before.end[k])
-    page, messages, _, _ = _open(browser, small.page)
-    try:
+    with _open(browser, small.page) as (page, messages, _, _):
         _view(page, s - 1, e + 1)
         # split at the cursor (the middle of segment k), then give the right half another phase
         x = page.evaluate("t => window.review.timeToX(t)", (s + e) / 2)
@@ -314,15 +301,12 @@ def test_split_merge_and_undo_with_the_keyboard(
         page.keyboard.press("Control+z")
         assert _same(read_labels(_export(page, tmp_path, "drag-undone.csv")), before)
         assert messages == []
-    finally:
-        page.close()
 
 
 def test_wheel_and_drag_select_zoom_every_plot_and_band_together(
     browser: Browser, small: Recording
 ) -> None:
-    page, messages, _, _ = _open(browser, small.page)
-    try:
+    with _open(browser, small.page) as (page, messages, _, _):
         full = page.evaluate("window.review.view()")
         r = page.evaluate("window.review.plotRect(1)")
         y = r["top"] + r["height"] / 2
@@ -351,5 +335,3 @@ def test_wheel_and_drag_select_zoom_every_plot_and_band_together(
         page.dblclick("#plots .u-over >> nth=0")
         assert page.evaluate("window.review.view()") == pytest.approx(full)
         assert messages == []
-    finally:
-        page.close()
