@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.core.contracts import Frame
@@ -162,3 +163,17 @@ def claim(pipeline, t0: float = 0.0) -> float:
         t = round(t + SAMPLE_PERIOD_S, 6)
         if pipeline.node is None or pipeline.node.may_send_commands:
             return t
+
+
+# The two models as module-scoped fixtures; a test module takes one with
+# `model_path = gateway_fixtures.model_path` (pytest finds a fixture by the module's
+# name for it; an import by name would read as unused to the linter).
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny model (make_tiny_model's defaults, no input envelope)."""
+    return make_tiny_model(tmp_path_factory.mktemp("model"))
+
+
+@pytest.fixture(scope="module")
+def model_with_envelope(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_tiny_model_with_envelope(tmp_path_factory.mktemp("envelope"))

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import gateway_fixtures
 import pytest
 from deploy_harness import (
     MDWE_EXEC,
@@ -41,7 +42,6 @@ from deploy_harness import (
     stop_service,
     write_config,
 )
-from gateway_fixtures import make_tiny_model
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
@@ -55,9 +55,8 @@ STALL_S = 0.3  # gateway.stall_s for the in-process tests
 SAFE = {"Phase": 3.0, "RegenEnable": 0.0}
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
 
 
 class Machine:

@@ -6,9 +6,10 @@ import json
 import math
 
 import cantools
+import gateway_fixtures
 import numpy as np
 import pytest
-from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import cycle_signals, frames_from_signals
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -30,9 +31,8 @@ NO_NODE = Settings.model_validate({"j1939": {"enabled": False}})
 CLAIM_TICKS = 13  # ticks without a command after the Address Claimed: ceil(250 ms / 20 ms)
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
 
 
 @pytest.fixture

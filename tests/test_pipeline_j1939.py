@@ -9,14 +9,10 @@ from __future__ import annotations
 
 import re
 
+import gateway_fixtures
 import numpy as np
 import pytest
-from gateway_fixtures import (
-    cycle_signals,
-    frames_from_signals,
-    make_tiny_model,
-    make_tiny_model_with_envelope,
-)
+from gateway_fixtures import cycle_signals, frames_from_signals
 
 from can_gateway.config import Settings
 from can_gateway.core import e2e
@@ -36,14 +32,9 @@ LOWER = Name(identity_number=7, function=0, industry_group=0, arbitrary_address_
 HIGHER = Name(identity_number=9, manufacturer_code=2047)  # higher than the default
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
-
-
-@pytest.fixture(scope="module")
-def model_with_envelope(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model_with_envelope(tmp_path_factory.mktemp("envelope"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
+model_with_envelope = gateway_fixtures.model_with_envelope
 
 
 @pytest.fixture(scope="module")

@@ -19,8 +19,9 @@ node's own state machine to the same under any sequence of calls).
 
 from __future__ import annotations
 
+import gateway_fixtures
 import pytest
-from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import cycle_signals, frames_from_signals
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -39,9 +40,8 @@ NULL = 254
 OUR_ADDRESSES = (0x80, 0x81, 0x82, 0x83)  # the preferred one and where the gateway moves
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
 
 
 @pytest.fixture(scope="module")

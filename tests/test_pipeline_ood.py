@@ -3,14 +3,10 @@
 from __future__ import annotations
 
 import cantools
+import gateway_fixtures
 import numpy as np
 import pytest
-from gateway_fixtures import (
-    cycle_signals,
-    frames_from_signals,
-    make_tiny_model,
-    make_tiny_model_with_envelope,
-)
+from gateway_fixtures import cycle_signals, frames_from_signals
 
 from can_gateway.config import Settings
 from can_gateway.core.ood import PRESSURE_SIGNALS
@@ -29,14 +25,9 @@ class AlwaysRegen:
         return RegenCommand(True, 20.0, RegenReason.REGENERATING)
 
 
-@pytest.fixture(scope="module")
-def model_with_envelope(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model_with_envelope(tmp_path_factory.mktemp("model"))
-
-
-@pytest.fixture(scope="module")
-def model_without_envelope(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model(tmp_path_factory.mktemp("old"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_with_envelope = gateway_fixtures.model_with_envelope
+model_without_envelope = gateway_fixtures.model_path  # the tiny model has no envelope
 
 
 def scaled(signals: np.ndarray, gain: float) -> np.ndarray:

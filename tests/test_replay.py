@@ -5,9 +5,10 @@ from __future__ import annotations
 import json
 
 import can
+import gateway_fixtures
 import numpy as np
 import pytest
-from gateway_fixtures import cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import cycle_signals, frames_from_signals
 
 from can_gateway.adapters.logfile import CandumpWriter, LogFormatError, read_frames
 from can_gateway.cli import main
@@ -15,10 +16,8 @@ from can_gateway.codec.dbc import Codec
 from can_gateway.core import e2e
 from can_gateway.core.supervisor import SupervisorConfig
 
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,9 @@ import uuid
 from pathlib import Path
 
 import can
+import gateway_fixtures
 import pytest
-from gateway_fixtures import claim, cycle_signals, make_tiny_model
+from gateway_fixtures import claim, cycle_signals
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
@@ -27,9 +28,8 @@ from can_gateway.replay import replay_frames
 LOG = configure_logging("warning", "json", io.StringIO())
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
 
 
 class ScriptedMachine(threading.Thread):

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import cantools
+import gateway_fixtures
 import pytest
-from gateway_fixtures import claim, cycle_signals, frames_from_signals, make_tiny_model
+from gateway_fixtures import claim, cycle_signals, frames_from_signals
 
 from can_gateway.codec.dbc import Codec
 from can_gateway.config import Settings
@@ -105,9 +106,8 @@ def test_the_request_integrates_gaps_up_to_max_step_and_uses_its_own_shaft() -> 
 # --------------------------------------------------------------------------- the pipeline
 
 
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory: pytest.TempPathFactory):
-    return make_tiny_model(tmp_path_factory.mktemp("model"))
+# gateway_fixtures' module-scoped models, under the names the tests ask for
+model_path = gateway_fixtures.model_path
 
 
 def _sent(settings: Settings, model_path) -> tuple[object, list[tuple[float, int, bytes]]]:
