@@ -792,6 +792,11 @@ class ModelReceiver:
         return check
 
 
+def script_frame(kind: str, counter: int) -> FakeRejected | FakeDecoded:
+    """The frame a script's `kind` stands for: a bad CRC, or message M (s = 1) with `counter`."""
+    return FakeRejected("bad_crc", "M") if kind == "crc" else FakeDecoded("M", {"s": 1.0}, counter)
+
+
 frame_kinds = st.lists(
     st.tuples(
         st.sampled_from(["next"] * 8 + ["crc", "crc", "same", "skip1", "skip2", "jump"]),
@@ -829,12 +834,7 @@ def test_the_e2e_receiver_follows_its_documented_rules(frames, cfg) -> None:
                 t, "M", counter, {"s": 1.0}, monitor.status("M").last_valid_t or -1.0
             )
         if not taken:
-            result = (
-                FakeRejected("bad_crc", "M")
-                if kind == "crc"
-                else FakeDecoded("M", {"s": 1.0}, counter)
-            )
-            monitor.on_frame(t, "M", result)
+            monitor.on_frame(t, "M", script_frame(kind, counter))
         status = monitor.status("M")
         assert status.state is model.state, (k, kind)
         assert status.last_check is expected
@@ -984,12 +984,7 @@ def test_errors_are_counted_exactly_over_the_window(steady: bool) -> None:
             and m.accept_steady(t, "M", counter, {"s": 1.0}, previous)
         )
         if not taken:
-            frame = (
-                FakeRejected("bad_crc", "M")
-                if kind == "crc"
-                else FakeDecoded("M", {"s": 1.0}, counter)
-            )
-            m.on_frame(t, "M", frame)
+            m.on_frame(t, "M", script_frame(kind, counter))
         assert m.status("M").state is model.state
     assert model.state is E2EState.INVALID  # the script's last error is the third
 
