@@ -101,9 +101,11 @@ class Oracle:
             self.last_data_accepted[verdict.message] = verdict.accepted
 
 
-def run(sequence, config: MonitorConfig | None = None) -> None:
-    monitor = InputMonitor(default_message_specs(), config or MonitorConfig())
-    oracle = Oracle()
+def timeline(sequence, bucket_step: float = 0.0):
+    """What an op sequence stands for, step by step: (t, the op's kind, its frames as
+    (message, codec result) pairs), a step for each cycle of a good_cycles op. In a
+    good cycle k the hydraulics frame's BucketCylPressureDiff is 10 + bucket_step * k.
+    A step to a time that is not finite is taken there but leaves the clock where it was."""
     t = 0.0
     for op in sequence:
         kind = op[0]
@@ -111,33 +113,40 @@ def run(sequence, config: MonitorConfig | None = None) -> None:
             _, cycles, c_hyd, c_drv, _ = op
             for k in range(cycles):
                 t += 0.02
-                for name, c, values in (
-                    (HYD, c_hyd, {"BucketCylPressureDiff": 10.0, "BoomCylPressureDiff": 50.0}),
-                    (
-                        DRV,
-                        c_drv,
-                        {
-                            "VehicleSpeed": 5.0,
-                            "DriveCircuitPressureDiff": 90.0,
-                            "DirectionSelector": 1.0,
-                        },
-                    ),
-                ):
-                    oracle.book(monitor.on_frame(t, name, Decoded(name, values, (c + k) % 16)), t)
-                check_sample(monitor.sample(t), t, oracle)
+                hyd = {"BucketCylPressureDiff": 10.0 + bucket_step * k, "BoomCylPressureDiff": 50.0}
+                drv = {
+                    "VehicleSpeed": 5.0,
+                    "DriveCircuitPressureDiff": 90.0,
+                    "DirectionSelector": 1.0,
+                }
+                yield (
+                    t,
+                    kind,
+                    [
+                        (HYD, Decoded(HYD, hyd, (c_hyd + k) % 16)),
+                        (DRV, Decoded(DRV, drv, (c_drv + k) % 16)),
+                    ],
+                )
             continue
-        step = op[1]
-        frame_t = t + step
+        frame_t = t + op[1]
         if math.isfinite(frame_t):
             t = frame_t
         if kind == "decoded":
-            _, _, name, c, values = op
-            oracle.book(monitor.on_frame(frame_t, name, Decoded(name, values, c)), frame_t)
+            yield frame_t, kind, [(op[2], Decoded(op[2], op[4], op[3]))]
         elif kind == "rejected":
-            _, _, name, why, _ = op
-            oracle.book(monitor.on_frame(frame_t, name, Rejected(why, name)), frame_t)
+            yield frame_t, kind, [(op[2], Rejected(op[3], op[2]))]
         else:
-            check_sample(monitor.sample(frame_t), frame_t, oracle)
+            yield frame_t, kind, []
+
+
+def run(sequence, config: MonitorConfig | None = None) -> None:
+    monitor = InputMonitor(default_message_specs(), config or MonitorConfig())
+    oracle = Oracle()
+    for t, kind, frames in timeline(sequence):
+        for name, result in frames:
+            oracle.book(monitor.on_frame(t, name, result), t)
+        if kind not in ("decoded", "rejected"):  # after each good cycle, and a sample op
+            check_sample(monitor.sample(t), t, oracle)
 
     counts = monitor.counters()
     assert counts["frames"] == oracle.frames
@@ -254,7 +263,6 @@ class SteadyCaller:
 def _both(sequence) -> tuple[InputMonitor, InputMonitor, SteadyCaller]:
     plain = InputMonitor(default_message_specs())
     steady = SteadyCaller(InputMonitor(default_message_specs()))
-    t = 0.0
 
     def feed(frame_t: float, name: str, result) -> None:
         plain.on_frame(frame_t, name, result)
@@ -266,44 +274,10 @@ def _both(sequence) -> tuple[InputMonitor, InputMonitor, SteadyCaller]:
             assert plain.status(name) == steady.monitor.status(name)
         assert plain.sample(at) == steady.monitor.sample(at)
 
-    for op in sequence:
-        kind = op[0]
-        if kind == "good_cycles":
-            _, cycles, c_hyd, c_drv, _ = op
-            for k in range(cycles):
-                t += 0.02
-                feed(
-                    t,
-                    HYD,
-                    Decoded(
-                        HYD,
-                        {"BucketCylPressureDiff": 10.0 + k, "BoomCylPressureDiff": 50.0},
-                        (c_hyd + k) % 16,
-                    ),
-                )
-                feed(
-                    t,
-                    DRV,
-                    Decoded(
-                        DRV,
-                        {
-                            "VehicleSpeed": 5.0,
-                            "DriveCircuitPressureDiff": 90.0,
-                            "DirectionSelector": 1.0,
-                        },
-                        (c_drv + k) % 16,
-                    ),
-                )
-                compare(t)
-            continue
-        frame_t = t + op[1]
-        if math.isfinite(frame_t):
-            t = frame_t
-        if kind == "decoded":
-            feed(frame_t, op[2], Decoded(op[2], op[4], op[3]))
-        elif kind == "rejected":
-            feed(frame_t, op[2], Rejected(op[3], op[2]))
-        compare(frame_t)
+    for t, _, frames in timeline(sequence, bucket_step=1.0):
+        for name, result in frames:
+            feed(t, name, result)
+        compare(t)
     return plain, steady.monitor, steady
 
 
