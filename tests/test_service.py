@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import errno
 import io
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -85,12 +87,31 @@ def run_service(service: GatewayService, seconds: float) -> int:
     return asyncio.run(main())
 
 
+@contextlib.contextmanager
+def frames_on(channel: str, *, drain: bool = False) -> Iterator[list[can.Message]]:
+    """Every frame sent on the virtual `channel` while the block runs. With `drain`, the
+    listener's notifier thread may first hand over what it still holds (on a loaded box, the
+    final safe command among them): up to 2 s, until 0.1 s pass without a new frame."""
+    listener = can.Bus(interface="virtual", channel=channel)
+    sent: list[can.Message] = []
+    notifier = can.Notifier(listener, [sent.append])
+    try:
+        yield sent
+    finally:
+        if drain:
+            seen, deadline = -1, time.monotonic() + 2.0
+            while seen != len(sent) and time.monotonic() < deadline:
+                seen = len(sent)
+                time.sleep(0.1)
+        notifier.stop()
+        listener.shutdown()
+
+
 def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
     channel = f"live-{uuid.uuid4().hex}"
     settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
     received: list[Frame] = []
     live: list[dict] = []
-    sent: list[can.Message] = []
     service = GatewayService(
         settings,
         build_pipeline(settings, model_path),
@@ -102,24 +123,15 @@ def test_live_decisions_equal_a_replay_of_what_was_received(model_path):
     start_clock = []
     service.on_ready = lambda: start_clock.append(service.driver.next_tick_t)
     machine_bus = can.Bus(interface="virtual", channel=channel)
-    listener = can.Bus(interface="virtual", channel=channel)
     machine = ScriptedMachine(machine_bus, seconds=6.0)
-    notifier = can.Notifier(listener, [sent.append])
-    try:
-        machine.start()
-        assert run_service(service, 4.0) == 0
-    finally:
-        machine.stop_event.set()
-        machine.join(2)
-        # The notifier thread may still hold frames in the listener's queue on a loaded box
-        # (the final safe command among them): let it drain before stopping it.
-        seen, deadline = -1, time.monotonic() + 2.0
-        while seen != len(sent) and time.monotonic() < deadline:
-            seen = len(sent)
-            time.sleep(0.1)
-        notifier.stop()
-        machine_bus.shutdown()
-        listener.shutdown()
+    with frames_on(channel, drain=True) as sent:
+        try:
+            machine.start()
+            assert run_service(service, 4.0) == 0
+        finally:
+            machine.stop_event.set()
+            machine.join(2)
+            machine_bus.shutdown()
 
     assert len(received) > 300 and len(live) > 190
     assert {d["phase"] for d in live} >= {"travel", "loading"}
@@ -314,9 +326,6 @@ def test_sigterm_sends_the_safe_command_closes_and_returns_0_within_1_s(model_pa
     channel = f"term-{uuid.uuid4().hex}"
     settings = Settings.model_validate({"bus": {"interface": "virtual", "channel": channel}})
     service = GatewayService(settings, build_pipeline(settings, model_path), log=LOG)
-    listener = can.Bus(interface="virtual", channel=channel)
-    sent: list[can.Message] = []
-    notifier = can.Notifier(listener, [sent.append])
     marks: dict[str, float] = {}
 
     async def main() -> int:
@@ -327,13 +336,10 @@ def test_sigterm_sends_the_safe_command_closes_and_returns_0_within_1_s(model_pa
         asyncio.get_running_loop().call_later(0.5, term)
         return await service.run()
 
-    try:
+    with frames_on(channel) as sent:
         assert asyncio.run(main()) == 0
         marks["done"] = time.monotonic()
         time.sleep(0.05)
-    finally:
-        notifier.stop()
-        listener.shutdown()
     assert marks["done"] - marks["signal"] < 1.0
     assert service.bus is None  # closed
     db = Codec().db
@@ -464,10 +470,7 @@ def test_after_a_stall_owed_ticks_are_decided_but_only_the_current_command_is_se
     start_clock = []
     service.on_ready = lambda: start_clock.append(service.driver.next_tick_t)
     machine_bus = can.Bus(interface="virtual", channel=channel)
-    listener = can.Bus(interface="virtual", channel=channel)
     machine = ScriptedMachine(machine_bus, seconds=4.0)
-    sent: list[can.Message] = []
-    notifier = can.Notifier(listener, [sent.append])
 
     async def main() -> int:
         loop = asyncio.get_running_loop()
@@ -476,19 +479,14 @@ def test_after_a_stall_owed_ticks_are_decided_but_only_the_current_command_is_se
         loop.call_later(2.0, service.stop)
         return await service.run()
 
-    try:
-        machine.start()
-        assert asyncio.run(main()) == 0
-    finally:
-        machine.stop_event.set()
-        machine.join(2)
-        seen, deadline = -1, time.monotonic() + 2.0
-        while seen != len(sent) and time.monotonic() < deadline:
-            seen = len(sent)
-            time.sleep(0.1)
-        notifier.stop()
-        machine_bus.shutdown()
-        listener.shutdown()
+    with frames_on(channel, drain=True) as sent:
+        try:
+            machine.start()
+            assert asyncio.run(main()) == 0
+        finally:
+            machine.stop_event.set()
+            machine.join(2)
+            machine_bus.shutdown()
 
     # every tick owed was decided: one decision per 20 ms, no gap across the stall
     ts = [d["t"] for d in live]
@@ -531,20 +529,14 @@ def test_a_claim_that_left_late_holds_the_commands_250_ms_on_the_wire(model_path
         settings, build_pipeline(settings, model_path), log=LOG, handle_signals=False
     )
     service.on_ready = lambda: time.sleep(0.4)  # 20 ticks owed at the first pass
-    listener = can.Bus(interface="virtual", channel=channel)
-    sent: list[can.Message] = []
-    notifier = can.Notifier(listener, [sent.append])
 
     async def main() -> int:
         asyncio.get_running_loop().call_later(1.5, service.stop)
         return await service.run()
 
-    try:
+    with frames_on(channel) as sent:
         assert asyncio.run(main()) == 0
         time.sleep(0.2)
-    finally:
-        notifier.stop()
-        listener.shutdown()
     claim_t = next(m.timestamp for m in sent if m.arbitration_id == 0x18EEFF80)
     commands = [m for m in sent if e2e.pgn_of(m.arbitration_id) in (0xFF20, 0)]
     assert commands and commands[0].timestamp - claim_t >= 0.25
@@ -570,9 +562,6 @@ def test_a_stop_signal_during_a_stall_comes_before_the_owed_ticks(model_path):
         log=LOG,
         on_tick=lambda r: decided_at.append(time.monotonic()),
     )
-    listener = can.Bus(interface="virtual", channel=channel)
-    sent: list[can.Message] = []
-    notifier = can.Notifier(listener, [sent.append])
     marks: dict[str, float] = {}
 
     def stall_with_a_signal() -> None:
@@ -585,12 +574,9 @@ def test_a_stop_signal_during_a_stall_comes_before_the_owed_ticks(model_path):
         asyncio.get_running_loop().call_later(0.5, stall_with_a_signal)
         return await service.run()
 
-    try:
+    with frames_on(channel) as sent:
         assert asyncio.run(main()) == 0
         time.sleep(0.1)
-    finally:
-        notifier.stop()
-        listener.shutdown()
     assert marks["ticks"] > 10
     # nothing was decided after the stall: the stop came first
     assert len(decided_at) == marks["ticks"]
