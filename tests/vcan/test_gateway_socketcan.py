@@ -87,6 +87,15 @@ class Gateway:
     def named(self, name: str) -> list[dict]:
         return [e for e in self.events() if e.get("event") == name]
 
+    def wait_ready(self) -> None:
+        """Until the service logs "gateway ready" (at most 300 s, times SLOW); fails if it exited."""
+        wait_until(
+            lambda: bool(self.named("gateway ready")) or self.proc.poll() is not None,
+            300 * SLOW,
+            "the gateway to get ready",
+        )
+        self.assert_alive()
+
     def assert_alive(self) -> None:
         assert self.proc.poll() is None, f"gateway exited {self.proc.returncode}: {self.tail()}"
 
@@ -112,12 +121,7 @@ def gateway(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Ite
         scenario.model, scenario.settings, tmp_path_factory.mktemp("gateway") / "gateway.log"
     )
     try:
-        wait_until(
-            lambda: bool(service.named("gateway ready")) or service.proc.poll() is not None,
-            300 * SLOW,
-            "the gateway to get ready",
-        )
-        service.assert_alive()
+        service.wait_ready()
         yield service
     finally:
         if service.proc.poll() is None:

@@ -141,12 +141,7 @@ def started_node(scenario: Scenario, folder: Path) -> Iterator[Node]:
     service = Gateway(scenario.envelope_model, folder / "j1939.toml", folder / "gateway.log")
     started = Node(service, [])
     try:
-        wait_until(
-            lambda: bool(service.named("gateway ready")) or service.proc.poll() is not None,
-            300 * SLOW,
-            "the gateway to get ready",
-        )
-        service.assert_alive()
+        service.wait_ready()
         # the claim, its first commands and two DM1s (once a second)
         after, _ = dump.wait_for(is_command, 120 * SLOW, "the gateway's first command")
         dm1 = 0x18FECA00 | OURS
