@@ -27,6 +27,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from json_report import finish_report  # noqa: E402
 from mutation import MODULES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,10 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         for t in r["stale_exceptions"]:
             print(f"  listed but covered now (remove it): {t}")
         failed |= bool(unlisted)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"modules": results}, indent=2) + "\n")
-    return 1 if failed else 0
+    return finish_report(args.json, "modules", results, failed)
 
 
 if __name__ == "__main__":
