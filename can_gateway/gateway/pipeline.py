@@ -656,12 +656,22 @@ class Pipeline:
         none reads a later stage's output of the same tick."""
         if self._supervisor_kernel is not None:
             return self._decide_batch_kernel(pending, scored)
-        decide = self.decide
         rows = scored.tolist() if scored is not None else None  # Python floats, once per batch
-        return [
-            decide(p, rows[p.window_row] if rows is not None and p.window_row is not None else None)
-            for p in pending
-        ]
+        step = self.supervisor.step
+        faults: list[FaultCode | None] = []
+        fit: list[bool] = []
+        supervised: list[SupervisedPhase] = []
+        for p in pending:
+            row = p.window_row
+            probabilities = rows[row] if rows is not None and row is not None else None
+            fault, inputs_ok = self._model_outcome(p, probabilities is not None)
+            if row is not None and probabilities is None:
+                probabilities = self._nan_probabilities  # the supervisor's model-fault path
+            input_fault = fault if fault is not None else FaultCode.INPUT_INVALID
+            supervised.append(step(p.sample_t, probabilities, inputs_ok, input_fault))
+            faults.append(fault)
+            fit.append(inputs_ok)
+        return self._act_batch(pending, faults, fit, supervised)
 
     def use_supervisor_kernel(self, kernel: SuperviseKernel) -> None:
         """Decide batches with the supervisor as an array kernel (replay of a log: one call a
@@ -703,11 +713,7 @@ class Pipeline:
         if rows:
             probabilities[rows] = scored[windows]  # type: ignore[index]
         supervised = kernel.run(t, given, probabilities, inputs_ok, input_fault)
-        act = self._act
-        return [
-            act(p, fault, bool(ok), s)
-            for p, fault, ok, s in zip(pending, faults, inputs_ok.tolist(), supervised, strict=True)
-        ]
+        return self._act_batch(pending, faults, inputs_ok.tolist(), supervised)
 
     @staticmethod
     def _model_outcome(prepared: PreparedTick, scored: bool) -> tuple[FaultCode | None, bool]:
