@@ -71,6 +71,7 @@ from can_gateway.core.contracts import (
 )
 from can_gateway.core.cycles import Cycle, CycleTracker
 from can_gateway.core.energy import RegenAccount, ShaftParams
+from can_gateway.core.energy_kernel import AccountKernel, AccountKernelFunction
 from can_gateway.core.features import FeatureSpec
 from can_gateway.core.j1939 import (
     FAULT_DTCS,
@@ -380,6 +381,7 @@ class Pipeline:
         self._boom_index = INPUT_SIGNALS.index("BoomCylPressureDiff")
         self._nan_probabilities = np.full(3, np.nan)
         self._supervisor_kernel: SupervisorKernel | None = None  # use_supervisor_kernel
+        self._account_kernel: AccountKernel | None = None  # use_account_kernel
         self._speed_filtered: float | None = None
         self._accel = 0.0
         self._accel_alpha = spec.alpha
@@ -682,6 +684,14 @@ class Pipeline:
             raise RuntimeError("use_supervisor_kernel: the pipeline has already ticked")
         self._supervisor_kernel = SupervisorKernel(self.supervisor.config, kernel)
 
+    def use_account_kernel(self, kernel: AccountKernelFunction) -> None:
+        """Keep the energy account with an array kernel (core.energy_kernel.account or its
+        compiled form), one call a batch; before the first tick, as use_supervisor_kernel.
+        `regen_account` keeps its public figures."""
+        if self.counters.ticks:
+            raise RuntimeError("use_account_kernel: the pipeline has already ticked")
+        self._account_kernel = AccountKernel(self.regen_account, kernel)
+
     def _decide_batch_kernel(
         self, pending: Sequence[PreparedTick], scored: np.ndarray | None
     ) -> list[TickResult]:
@@ -812,6 +822,8 @@ class Pipeline:
         engines: Sequence[EngineRequest | None],
     ) -> list[tuple[float, float]]:
         """The energy account over the ticks: (cycle J, total J) after each."""
+        if self._account_kernel is not None:
+            return self._account_by_kernel(pending, acted, engines)
         account = self.regen_account
         out = []
         for p, a, engine in zip(pending, acted, engines, strict=True):
@@ -825,6 +837,39 @@ class Pipeline:
             )
             out.append((account.cycle_energy_j, account.total_energy_j))
         return out
+
+    def _account_by_kernel(
+        self,
+        pending: Sequence[PreparedTick],
+        acted: Sequence[_Acted],
+        engines: Sequence[EngineRequest | None],
+    ) -> list[tuple[float, float]]:
+        kernel = self._account_kernel
+        assert kernel is not None
+        n = len(pending)
+        t = np.empty(n)
+        phase = np.empty(n, dtype=np.int64)
+        regen = np.empty(n, dtype=np.bool_)
+        speed = np.zeros(n)
+        speed_given = np.empty(n, dtype=np.bool_)
+        limit = np.empty(n)
+        rpm = np.zeros(n)
+        rpm_given = np.zeros(n, dtype=np.bool_)
+        for i, (p, a, engine) in enumerate(zip(pending, acted, engines, strict=True)):
+            t[i] = p.sample_t
+            phase[i] = a.phase_value
+            regen[i] = a.regen
+            if p.valid:
+                speed[i] = p.speed_kmh / 3.6
+            speed_given[i] = p.valid
+            limit[i] = a.power * 1e3
+            if engine is not None and engine.mode:
+                rpm[i] = engine.speed_rpm
+                rpm_given[i] = True
+        cycles, totals = kernel.run(
+            t, phase, regen, speed, speed_given, limit, np.ones(n, np.bool_), rpm, rpm_given
+        )
+        return list(zip(cycles, totals, strict=True))
 
     def _decision_and_commands(
         self,

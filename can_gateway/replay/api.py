@@ -204,11 +204,14 @@ def pipeline_for(settings: Settings, model: str | Path | None, reader: str = "ar
         # The frame reader runs the code live runs; this one the compiled kernels when
         # numba is there (replay/jit.py), which the engine comparison and the golden logs
         # hold to it.
-        from can_gateway.replay.jit import compiled_supervise
+        from can_gateway.replay.jit import compiled_account, compiled_supervise
 
-        kernel = compiled_supervise()
-        if kernel is not None:
-            pipeline.use_supervisor_kernel(kernel)
+        supervise = compiled_supervise()
+        if supervise is not None:
+            pipeline.use_supervisor_kernel(supervise)
+        account = compiled_account()
+        if account is not None:
+            pipeline.use_account_kernel(account)
         return pipeline
     return build_pipeline(settings, model)
 

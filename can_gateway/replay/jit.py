@@ -16,6 +16,8 @@ from typing import cast
 import numpy as np
 
 from can_gateway import kernel_compiler
+from can_gateway.core.energy import RegenAccount
+from can_gateway.core.energy_kernel import AccountKernel, AccountKernelFunction, account
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel, supervise
 
 
@@ -36,5 +38,21 @@ def compiled_supervise() -> SuperviseKernel | None:
         np.empty((0, 3)),
         np.empty(0, np.bool_),
         np.empty(0, np.int64),
+    )
+    return kernel
+
+
+@functools.cache
+def compiled_account() -> AccountKernelFunction | None:
+    """core.energy_kernel.account compiled (cached on disk) and loaded, or None without
+    numba (replay then runs RegenAccount itself)."""
+    if kernel_compiler() is None:
+        return None
+    import numba
+
+    kernel = cast(AccountKernelFunction, numba.njit(cache=True, nogil=True)(account))
+    empty, flags = np.empty(0), np.empty(0, np.bool_)
+    AccountKernel(RegenAccount(), kernel=kernel).run(
+        empty, np.empty(0, np.int64), flags, empty, flags, empty, flags, empty, flags
     )
     return kernel
