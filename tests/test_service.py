@@ -618,3 +618,40 @@ def test_a_frame_that_waited_in_the_socket_keeps_its_stamp_another_clocks_gets_o
     service._drain()
     assert stamps == [997.5, 998.0, 1000.0, 1000.0]
     assert service.restamped == 2
+
+
+def test_y_cycles_reach_the_metrics() -> None:
+    """The pipeline's cycle count as a counter, each completed cycle's time in the histogram
+    (an untimed one, closed by a gap, is not observed)."""
+    from types import SimpleNamespace
+
+    from prometheus_client import generate_latest
+
+    from can_gateway.core.contracts import Event
+    from can_gateway.gateway.pipeline import PipelineCounters
+    from can_gateway.live.metrics import Metrics
+
+    metrics = Metrics()
+    counters = PipelineCounters()
+    counters.y_cycles = 3
+    pipeline = SimpleNamespace(
+        counters=counters,
+        ood_active=False,
+        node=None,
+        regen_account=SimpleNamespace(total_energy_j=0.0, cycle_energy_j=0.0),
+    )
+    metrics.sync(pipeline)  # type: ignore[arg-type]
+    metrics.sync(pipeline)  # type: ignore[arg-type]  (a delta: counted once)
+    for cycle_s in (31.5, 42.0, None):
+        metrics.on_event(Event(1.0, "y_cycle", {"cycle_s": cycle_s}))
+    metrics.on_event(Event(1.0, "bus_fault", {"cycle_s": 99.0}))
+    text = generate_latest(metrics.registry).decode()
+    samples = {
+        line.split(" ")[0]: float(line.split(" ")[1])
+        for line in text.splitlines()
+        if line and not line.startswith("#")
+    }
+    assert samples["can_gateway_y_cycles_total"] == 3
+    assert samples["can_gateway_y_cycle_seconds_count"] == 2
+    assert samples["can_gateway_y_cycle_seconds_sum"] == 73.5
+    assert samples['can_gateway_y_cycle_seconds_bucket{le="35.0"}'] == 1

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from prometheus_client import Counter, Gauge, Histogram
 
+    from can_gateway.core.contracts import Event
     from can_gateway.gateway.pipeline import Pipeline
 
 
@@ -119,6 +120,22 @@ _METRICS: tuple[tuple[str, str, str, str, tuple[str, ...], tuple[float, ...] | N
         None,
     ),
     (
+        "y_cycles",
+        "counter",
+        "can_gateway_y_cycles",
+        "Y cycles completed: a loading (re-digs merged) and an unloading (core/cycles.py)",
+        (),
+        None,
+    ),
+    (
+        "cycle_time",
+        "histogram",
+        "can_gateway_y_cycle_seconds",
+        "Y cycle time, from a loading's start to the next cycle's",
+        (),
+        (15, 20, 25, 30, 35, 40, 50, 60, 90, 120, 180),
+    ),
+    (
         "commands_held",
         "counter",
         "can_gateway_commands_held",
@@ -190,6 +207,8 @@ class Metrics:
     bus_up: Gauge
     recovered_energy: Gauge
     recovered_energy_cycle: Gauge
+    y_cycles: Counter
+    cycle_time: Histogram
     commands_held: Counter
     network_frames_in: Counter
     network_frames_out: Counter
@@ -252,6 +271,14 @@ class Metrics:
         account = pipeline.regen_account
         self.recovered_energy.set(account.total_energy_j)
         self.recovered_energy_cycle.set(account.cycle_energy_j)
+        self.y_cycles.inc(self._delta("y_cycles", c.y_cycles))
+
+    def on_event(self, event: Event) -> None:
+        """An event of the pipeline: a completed Y cycle's time goes into its histogram."""
+        if event.name == "y_cycle":
+            cycle_s = event.detail.get("cycle_s")
+            if isinstance(cycle_s, float | int):
+                self.cycle_time.observe(cycle_s)
 
     def on_decision(self, t: float, phase: str) -> None:
         if phase != self._phase:

@@ -489,6 +489,8 @@ class GatewayService:
         for event in self.pipeline.drain_events():
             log = self.log.info if event.name in ROUTINE_EVENTS else self.log.warning
             log(event.name, t=round(event.t, 3), **event.detail)
+            if self.metrics is not None:
+                self.metrics.on_event(event)
 
     def _claim_pending(self) -> bool:
         """Less than CLAIM_WAIT_S on our clock since our Address Claimed for a new address
