@@ -249,6 +249,8 @@ class RegenStrategy:
         self.config = config if config is not None else StrategyConfig()
         cfg = self.config
         self._travel_braking = cfg.scope == "travel_braking"
+        # The power estimate is shaft_power_limit_kw's (core/strategy_kernel.py restates it)
+        self.default_estimate = power_estimator is None
         self._estimate: PowerEstimator = power_estimator or (
             lambda v, a: shaft_power_limit_kw(v, a, cfg.loaded_mass_kg)
         )

@@ -276,7 +276,7 @@ def supervise(
         elif not d_valid:
             fault = d_input_fault if is_input_fault[d_input_fault] else INPUT_INVALID
         elif not d_has_probs:  # none while the window (re)fills, starting or recovering
-            refilling = not d_given and (mode == STARTING or mode == RECOVERING)  # noqa: SIM109 (numba)
+            refilling = not d_given and (mode == STARTING or mode == RECOVERING)
             if not refilling:
                 fault = MODEL_FAULT
         if fault == NO_FAULT and forced != NO_FAULT:
@@ -370,7 +370,7 @@ def supervise(
                 event = CONFIDENT
             else:
                 expired = False
-                if mode == TRACKING or mode == HOLDING:  # noqa: SIM109 (numba)
+                if mode == TRACKING or mode == HOLDING:
                     since = low_since if has_low_since else d_t
                     expired = d_t - since >= hold_s
                 if expired:
@@ -384,7 +384,7 @@ def supervise(
             has_last_t = True
 
         next_mode = transitions[mode, event]
-        if next_mode == TRACKING or next_mode == HOLDING:  # noqa: SIM109 (numba)
+        if next_mode == TRACKING or next_mode == HOLDING:
             if candidate != phase or next_mode == TRACKING:
                 has_low_since = False
             if next_mode == HOLDING and not has_low_since:

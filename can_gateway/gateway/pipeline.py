@@ -94,6 +94,7 @@ from can_gateway.core.strategy import (
     Strategy,
     StrategyConfig,
 )
+from can_gateway.core.strategy_kernel import StrategyKernel, StrategyKernelFunction
 from can_gateway.core.supervisor import PhaseSupervisor, SupervisedPhase, SupervisorConfig
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel
 from can_gateway.gateway.commands import CommandEncoder
@@ -382,6 +383,7 @@ class Pipeline:
         self._nan_probabilities = np.full(3, np.nan)
         self._supervisor_kernel: SupervisorKernel | None = None  # use_supervisor_kernel
         self._account_kernel: AccountKernel | None = None  # use_account_kernel
+        self._strategy_kernel: StrategyKernel | None = None  # use_strategy_kernel
         self._speed_filtered: float | None = None
         self._accel = 0.0
         self._accel_alpha = spec.alpha
@@ -684,6 +686,16 @@ class Pipeline:
             raise RuntimeError("use_supervisor_kernel: the pipeline has already ticked")
         self._supervisor_kernel = SupervisorKernel(self.supervisor.config, kernel)
 
+    def use_strategy_kernel(self, kernel: StrategyKernelFunction) -> bool:
+        """Run the strategy as an array kernel (core.strategy_kernel.strategy or its compiled
+        form), one call a batch, when the strategy is one the kernel restates (a
+        RegenStrategy with its own estimate); False, and nothing changed, when it is not.
+        Before the first tick, as use_supervisor_kernel."""
+        if self.counters.ticks:
+            raise RuntimeError("use_strategy_kernel: the pipeline has already ticked")
+        self._strategy_kernel = StrategyKernel.for_strategy(self.strategy, kernel)
+        return self._strategy_kernel is not None
+
     def use_account_kernel(self, kernel: AccountKernelFunction) -> None:
         """Keep the energy account with an array kernel (core.energy_kernel.account or its
         compiled form), one call a batch; before the first tick, as use_supervisor_kernel.
@@ -752,12 +764,13 @@ class Pipeline:
         inputs_ok: Sequence[bool],
         supervised: Sequence[SupervisedPhase],
     ) -> list[TickResult]:
-        """After the supervisor, stage by stage over the ticks in order: strategy and the
+        """After the supervisor, stage by stage over the ticks in order: the strategy, the
         J1939 node, TSC1, the energy account, then the decisions and their commands. No
         stage reads a later one's output of the same tick, so each may take the batch."""
+        commands = self._strategy(pending, inputs_ok, supervised)
         acted = [
-            self._strategy_and_node(p, f, ok, s)
-            for p, f, ok, s in zip(pending, faults, inputs_ok, supervised, strict=True)
+            self._node(p, f, ok, s, c)
+            for p, f, ok, s, c in zip(pending, faults, inputs_ok, supervised, commands, strict=True)
         ]
         engine_request = self.engine_request
         engines = (
@@ -774,29 +787,52 @@ class Pipeline:
             for p, a, e, kj in zip(pending, acted, engines, energies, strict=True)
         ]
 
-    def _strategy_and_node(
+    def _strategy(
+        self,
+        pending: Sequence[PreparedTick],
+        inputs_ok: Sequence[bool],
+        supervised: Sequence[SupervisedPhase],
+    ) -> list[tuple[bool, float]]:
+        """The strategy over the ticks: (RegenEnable, power limit kW) of each."""
+        kernel = self._strategy_kernel
+        if kernel is not None:
+            n = len(pending)
+            enable, power = kernel.run(
+                np.fromiter((p.sample_t for p in pending), np.float64, n),
+                np.fromiter((s.phase for s in supervised), np.int64, n),
+                np.fromiter((s.confidence for s in supervised), np.float64, n),
+                np.fromiter((s.fault is not None for s in supervised), np.bool_, n),
+                np.fromiter((s.changed for s in supervised), np.bool_, n),
+                np.fromiter((p.speed_kmh for p in pending), np.float64, n),
+                np.fromiter((p.accel_mps2 for p in pending), np.float64, n),
+                np.fromiter((p.boom_dp_bar for p in pending), np.float64, n),
+                np.fromiter((p.direction for p in pending), np.int64, n),
+                np.fromiter(inputs_ok, np.bool_, n),
+            )
+            return list(zip(enable, power, strict=True))
+        step = self.strategy.step
+        out = []
+        for p, ok, s in zip(pending, inputs_ok, supervised, strict=True):
+            command = step(p.sample_t, s, p.speed_kmh, p.accel_mps2, p.boom_dp_bar, p.direction, ok)
+            out.append((bool(command.enable), float(command.power_limit_kw)))
+        return out
+
+    def _node(
         self,
         prepared: PreparedTick,
         fault: FaultCode | None,
         inputs_ok: bool,
         supervised: SupervisedPhase,
+        command: tuple[bool, float],
     ) -> _Acted:
+        """The strategy's command made safe, and the J1939 node's part of the tick."""
         ood = prepared.ood
-        sample_t = prepared.sample_t
         if fault is None:
             fault = supervised.fault
-        command = self.strategy.step(
-            sample_t,
-            supervised,
-            prepared.speed_kmh,
-            prepared.accel_mps2,
-            prepared.boom_dp_bar,
-            prepared.direction,
-            inputs_ok,
-        )
         phase_value = Phase.UNKNOWN if ood else int(supervised.phase)  # never a phase while OOD
         # Phase unknown is the safe state: never regenerate in it, whatever the strategy says.
-        regen = bool(command.enable) and inputs_ok and phase_value != Phase.UNKNOWN
+        enable, power_limit_kw = command
+        regen = enable and inputs_ok and phase_value != Phase.UNKNOWN
         if prepared.bus_fault:
             regen = False
             fault = fault or FaultCode.BUS_FAULT
@@ -812,7 +848,7 @@ class Pipeline:
                 regen = False  # no RegenEnable from a gateway without its address
                 if fault is None or FAULT_DTCS.get(fault) is None:  # low_confidence, starting
                     fault = FaultCode.ADDRESS_LOST
-        power = float(command.power_limit_kw) if regen else 0.0
+        power = power_limit_kw if regen else 0.0
         return _Acted(supervised, fault, phase_value, regen, power, may_command, address, network)
 
     def _account(

@@ -18,6 +18,8 @@ import numpy as np
 from can_gateway import kernel_compiler
 from can_gateway.core.energy import RegenAccount
 from can_gateway.core.energy_kernel import AccountKernel, AccountKernelFunction, account
+from can_gateway.core.strategy import RegenStrategy
+from can_gateway.core.strategy_kernel import StrategyKernel, StrategyKernelFunction, strategy
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel, supervise
 
 
@@ -55,4 +57,20 @@ def compiled_account() -> AccountKernelFunction | None:
     AccountKernel(RegenAccount(), kernel=kernel).run(
         empty, np.empty(0, np.int64), flags, empty, flags, empty, flags, empty, flags
     )
+    return kernel
+
+
+@functools.cache
+def compiled_strategy() -> StrategyKernelFunction | None:
+    """core.strategy_kernel.strategy compiled (cached on disk) and loaded, or None without
+    numba (replay then runs RegenStrategy itself)."""
+    if kernel_compiler() is None:
+        return None
+    import numba
+
+    kernel = cast(StrategyKernelFunction, numba.njit(cache=True, nogil=True)(strategy))
+    state = StrategyKernel.for_strategy(RegenStrategy(), kernel=kernel)
+    assert state is not None
+    empty, flags, ints = np.empty(0), np.empty(0, np.bool_), np.empty(0, np.int64)
+    state.run(empty, ints, empty, flags, flags, empty, empty, empty, ints, flags)
     return kernel

@@ -1,0 +1,208 @@
+"""The strategy kernel (core/strategy_kernel.py) against its specification,
+RegenStrategy.step with its own power estimate: the same RegenEnable and power limit
+on every tick, bit for bit, on any stream (both scopes, clocks back or NaN, invalid and
+non-finite inputs, faults, phase changes, runs cut anywhere), interpreted and compiled."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from can_gateway.adapters.logfile import read_frames
+from can_gateway.config import Settings
+from can_gateway.core.contracts import FaultCode
+from can_gateway.core.signals import Phase
+from can_gateway.core.strategy import RegenStrategy, StrategyConfig
+from can_gateway.core.strategy_kernel import StrategyKernel, strategy
+from can_gateway.core.supervisor import SupervisedPhase
+from can_gateway.gateway.ticks import TickDriver
+from can_gateway.paths import default_model
+from can_gateway.replay import pipeline_for
+
+
+def _kernels() -> list[tuple[str, object]]:
+    kernels: list[tuple[str, object]] = [("interpreted", strategy)]
+    try:
+        from can_gateway.replay.jit import compiled_strategy
+    except ImportError:
+        return kernels
+    kernel = compiled_strategy()
+    if kernel is not None:
+        kernels.append(("compiled", kernel))
+    return kernels
+
+
+KERNELS = _kernels()
+odd = st.sampled_from([math.nan, math.inf, -math.inf])
+
+
+@st.composite
+def streams(draw: st.DrawFn) -> list[tuple]:
+    n = draw(st.integers(1, 200))
+    t = draw(st.floats(0.0, 50.0))
+    phase = draw(st.sampled_from(list(Phase)))
+    speed = draw(st.floats(-15.0, 25.0))
+    out = []
+    for _ in range(n):
+        t += draw(st.sampled_from([0.02, 0.02, 0.02, 0.02, 0.3, 0.0, -0.5, math.nan]))
+        if not math.isfinite(t) and draw(st.booleans()):
+            t = draw(st.floats(0.0, 50.0))
+        changed = False
+        if draw(st.integers(0, 15)) == 0:
+            new = draw(st.sampled_from(list(Phase)))
+            changed = new != phase
+            phase = new
+        speed += draw(st.floats(-0.5, 0.5))
+        accel = (
+            draw(st.one_of(st.floats(-3.0, 1.0), odd))
+            if draw(st.integers(0, 30)) == 0
+            else (draw(st.floats(-2.0, 0.5)))
+        )
+        boom = draw(st.sampled_from([20.0, 79.9, 80.0, 150.0, math.nan]))
+        confidence = draw(st.sampled_from([0.9, 0.95, 0.7, 0.69, 1.0, math.nan]))
+        fault = draw(st.sampled_from([None, None, None, FaultCode.LOW_CONFIDENCE]))
+        direction = draw(st.sampled_from([1, 1, 1, 2, 0, 3]))
+        valid = draw(st.sampled_from([True, True, True, False]))
+        sp = speed if draw(st.integers(0, 40)) else draw(odd)
+        supervised = SupervisedPhase(t, phase, phase, confidence, fault, changed)
+        out.append((t, supervised, sp, accel, boom, direction, valid))
+    return out
+
+
+def _arrays(stream):
+    return (
+        np.array([s[0] for s in stream], dtype=np.float64),
+        np.array([int(s[1].phase) for s in stream], dtype=np.int64),
+        np.array([s[1].confidence for s in stream]),
+        np.array([s[1].fault is not None for s in stream], dtype=np.bool_),
+        np.array([s[1].changed for s in stream], dtype=np.bool_),
+        np.array([s[2] for s in stream]),
+        np.array([s[3] for s in stream]),
+        np.array([s[4] for s in stream]),
+        np.array([s[5] for s in stream], dtype=np.int64),
+        np.array([s[6] for s in stream], dtype=np.bool_),
+    )
+
+
+configs = st.builds(
+    StrategyConfig,
+    scope=st.sampled_from(["travel_braking", "loaded_forward"]),
+    min_toggle_interval_s=st.sampled_from([0.5, 0.0, 0.1]),
+    min_work_phase_s=st.sampled_from([1.0, 0.0, 0.1]),
+)
+
+
+@pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(config=configs, stream=streams(), cuts=st.lists(st.integers(0, 200), max_size=3))
+def test_the_kernel_decides_as_the_strategy(name, kernel, config, stream, cuts) -> None:
+    spec = RegenStrategy(config)
+    expected = []
+    for t, supervised, speed, accel, boom, direction, valid in stream:
+        command = spec.step(t, supervised, speed, accel, boom, direction, valid)
+        expected.append((bool(command.enable), float(command.power_limit_kw)))
+    state = StrategyKernel.for_strategy(RegenStrategy(config), kernel=kernel)
+    assert state is not None
+    arrays = _arrays(stream)
+    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
+    got: list[tuple[bool, float]] = []
+    for lo, hi in zip(bounds, bounds[1:], strict=False):
+        enable, power = state.run(*(a[lo:hi] for a in arrays))
+        got += list(zip(enable, power, strict=True))
+    assert got == expected
+    assert any(e for e, _ in expected) or not any(e for e, _ in got)
+
+
+def test_a_strategy_with_its_own_estimate_has_no_kernel() -> None:
+    assert StrategyKernel.for_strategy(RegenStrategy(power_estimator=lambda v, a: 1.0)) is None
+    assert StrategyKernel.for_strategy(object()) is None
+    assert StrategyKernel.for_strategy(RegenStrategy()) is not None
+
+
+@pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
+def test_an_hour_of_braking_in_travel(name, kernel) -> None:
+    """180,000 ticks of travel with braking and a loading now and then: the same commands,
+    and regeneration does happen (the kernel is not trivially off)."""
+    rng = np.random.default_rng(5)
+    n = 180_000
+    t = np.round(np.arange(n) * 0.02, 6)
+    cycle = (np.arange(n) * 0.02) % 38.0
+    phase = np.where(cycle < 6, 1, 0).astype(np.int64)
+    changed = np.r_[False, phase[1:] != phase[:-1]]
+    speed = 10.0 * np.abs(np.sin(np.arange(n) * 0.02 / 4.0)) * np.where(cycle < 20, 1, -1)
+    accel = np.r_[0.0, np.diff(speed)] / 3.6 / 0.02 + rng.normal(0, 0.1, n)
+    boom = np.where(cycle < 20, 120.0, 30.0)
+    confidence = np.full(n, 0.9)
+    fault = rng.random(n) < 0.01
+    direction = np.where(speed >= 0, 1, 2).astype(np.int64)
+    valid = rng.random(n) > 0.002
+    spec = RegenStrategy()
+    expected = []
+    for i in range(n):
+        s = SupervisedPhase(
+            float(t[i]),
+            Phase(int(phase[i])),
+            Phase(int(phase[i])),
+            0.9,
+            FaultCode.LOW_CONFIDENCE if fault[i] else None,
+            bool(changed[i]),
+        )
+        c = spec.step(
+            float(t[i]),
+            s,
+            float(speed[i]),
+            float(accel[i]),
+            float(boom[i]),
+            int(direction[i]),
+            bool(valid[i]),
+        )
+        expected.append((bool(c.enable), float(c.power_limit_kw)))
+    state = StrategyKernel.for_strategy(RegenStrategy(), kernel=kernel)
+    assert state is not None
+    enable, power = state.run(
+        t, phase, confidence, fault, changed, speed, accel, boom, direction, valid
+    )
+    assert list(zip(enable, power, strict=True)) == expected
+    assert sum(e for e, _ in expected) > 1000
+
+
+GOLDEN = Path(__file__).parent / "golden" / "inputs"
+
+
+@pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+@pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
+@pytest.mark.parametrize("batch", [1, 256])
+@pytest.mark.parametrize("scope", ["travel_braking", "loaded_forward"])
+def test_a_pipeline_on_the_kernel_commands_as_on_the_strategy(name, kernel, batch, scope) -> None:
+    """The golden logs through TickDriver with the strategy kernel and with RegenStrategy:
+    the same results, and RegenEnable 1 in some of them."""
+    settings = Settings.model_validate({"strategy": {"scope": scope}})
+    for log in ("clean.log", "damaged.log"):
+        frames = list(read_frames(GOLDEN / log))
+
+        def results(use_kernel: bool, frames: list = frames) -> list:
+            pipeline = pipeline_for(settings, None, "frames")
+            if use_kernel:
+                assert pipeline.use_strategy_kernel(kernel)
+            driver = TickDriver(pipeline, batch=batch)
+            out = []
+            for frame in frames:
+                out += driver.frame(frame)
+            return out + driver.finish()
+
+        expected, got = results(False), results(True)
+        assert got == expected
+        if log == "clean.log":
+            assert any(r.decision.regen for r in expected)
+
+
+def test_the_strategy_kernel_is_chosen_before_the_first_tick() -> None:
+    pipeline = pipeline_for(Settings(), None, "frames")
+    pipeline.tick(1.0)
+    with pytest.raises(RuntimeError, match="already ticked"):
+        pipeline.use_strategy_kernel(strategy)
