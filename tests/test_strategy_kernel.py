@@ -16,9 +16,15 @@ from hypothesis import strategies as st
 from can_gateway.adapters.logfile import read_frames
 from can_gateway.config import Settings
 from can_gateway.core.contracts import FaultCode
+from can_gateway.core.energy import ShaftParams
 from can_gateway.core.signals import Phase
-from can_gateway.core.strategy import RegenStrategy, StrategyConfig
-from can_gateway.core.strategy_kernel import StrategyKernel, strategy
+from can_gateway.core.strategy import EngineSpeedRequest, RegenStrategy, StrategyConfig
+from can_gateway.core.strategy_kernel import (
+    EngineRequestKernel,
+    StrategyKernel,
+    engine_request,
+    strategy,
+)
 from can_gateway.core.supervisor import SupervisedPhase
 from can_gateway.gateway.ticks import TickDriver
 from can_gateway.paths import default_model
@@ -206,3 +212,77 @@ def test_the_strategy_kernel_is_chosen_before_the_first_tick() -> None:
     pipeline.tick(1.0)
     with pytest.raises(RuntimeError, match="already ticked"):
         pipeline.use_strategy_kernel(strategy)
+
+
+def _engine_kernels() -> list[tuple[str, object]]:
+    kernels: list[tuple[str, object]] = [("interpreted", engine_request)]
+    try:
+        from can_gateway.replay.jit import compiled_engine_request
+    except ImportError:
+        return kernels
+    kernel = compiled_engine_request()
+    if kernel is not None:
+        kernels.append(("compiled", kernel))
+    return kernels
+
+
+ENGINE_KERNELS = _engine_kernels()
+
+
+@st.composite
+def engine_streams(draw: st.DrawFn) -> list[tuple[float, bool, float]]:
+    n = draw(st.integers(1, 200))
+    t = draw(st.one_of(st.just(0.0), st.floats(0.0, 50.0)))
+    out = []
+    regen = draw(st.booleans())
+    for _ in range(n):
+        # 0.5: the longest step TSC1's request integrates over (exact from 0.0)
+        t += draw(st.sampled_from([0.02, 0.02, 0.02, 0.0, -0.1, 0.5, 0.6, math.nan]))
+        if not math.isfinite(t) and draw(st.booleans()):
+            t = draw(st.floats(0.0, 50.0))
+        if draw(st.integers(0, 10)) == 0:
+            regen = not regen
+        power = draw(st.one_of(st.floats(-10.0, 120.0), odd, st.just(80.0)))
+        out.append((t, regen, power))
+    return out
+
+
+@pytest.mark.parametrize(("name", "kernel"), ENGINE_KERNELS, ids=[k[0] for k in ENGINE_KERNELS])
+@settings(max_examples=300, deadline=None)
+@given(stream=engine_streams(), cuts=st.lists(st.integers(0, 200), max_size=3), light=st.booleans())
+def test_the_tsc1_kernel_requests_as_the_engine_speed_request(name, kernel, stream, cuts, light):
+    shaft = ShaftParams(inertia_kgm2=0.4) if light else ShaftParams()
+    spec = EngineSpeedRequest(shaft)
+    expected = [spec.step(t, regen, power) for t, regen, power in stream]
+    state = EngineRequestKernel(EngineSpeedRequest(shaft), kernel=kernel)
+    t = np.array([s[0] for s in stream])
+    regen = np.array([s[1] for s in stream], dtype=np.bool_)
+    power = np.array([s[2] for s in stream])
+    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
+    got = []
+    for lo, hi in zip(bounds, bounds[1:], strict=False):
+        got += state.run(t[lo:hi], regen[lo:hi], power[lo:hi])
+    assert got == expected
+
+
+@pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
+@pytest.mark.parametrize(("name", "kernel"), ENGINE_KERNELS, ids=[k[0] for k in ENGINE_KERNELS])
+@pytest.mark.parametrize("batch", [1, 256])
+def test_a_pipeline_on_the_tsc1_kernel_sends_as_on_the_request(name, kernel, batch) -> None:
+    """The clean golden log with the TSC1 kernel and with EngineSpeedRequest: the same
+    results (the TSC1 frames among them), and the override on in some ticks."""
+    frames = list(read_frames(GOLDEN / "clean.log"))
+
+    def results(use_kernel: bool) -> list:
+        pipeline = pipeline_for(Settings(), None, "frames")
+        if use_kernel:
+            pipeline.use_engine_request_kernel(kernel)
+        driver = TickDriver(pipeline, batch=batch)
+        out = []
+        for frame in frames:
+            out += driver.frame(frame)
+        return out + driver.finish()
+
+    expected, got = results(False), results(True)
+    assert got == expected
+    assert any(r.decision.regen for r in expected)

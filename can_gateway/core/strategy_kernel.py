@@ -1,4 +1,5 @@
-"""The regeneration strategy as a kernel over arrays of ticks, its state explicit.
+"""The regeneration strategy and the TSC1 request as kernels over arrays of ticks, their
+state explicit.
 
 `core.strategy.RegenStrategy.step` with its own power estimate
 (`shaft_power_limit_kw`) is the specification: this module restates its rules (the
@@ -6,7 +7,8 @@ blocking conditions in their order, the toggle interval, holding on through a co
 reason, the work phase before travel) as one function over a run of ticks, in the
 subset of Python numba compiles; interpreted it gives the same answers bit for bit
 (tests/test_strategy_kernel.py). Only RegenEnable and the power limit come out: the
-pipeline reads nothing else of a RegenCommand.
+pipeline reads nothing else of a RegenCommand. `engine_request` restates
+`EngineSpeedRequest.step` (with `core.energy.requested_omega_step`) the same way.
 
 `StrategyKernel.for_strategy` packs a RegenStrategy built with the default estimator;
 any other strategy (a power estimator of its own, another Strategy) has no kernel and
@@ -23,11 +25,15 @@ from typing import Final
 
 import numpy as np
 
-from can_gateway.core.energy import GRAVITY_MPS2, TYPICAL_FRICTION
+from can_gateway.core.energy import GRAVITY_MPS2, RAD_PER_RPM, TYPICAL_FRICTION
 from can_gateway.core.signals import Direction, Phase
 from can_gateway.core.strategy import (
     KMH_PER_MPS,
+    OVERRIDE_OFF,
     REGEN_CHAIN_EFFICIENCY,
+    EngineRequest,
+    EngineSpeedRequest,
+    OverrideMode,
     RegenStrategy,
 )
 
@@ -266,3 +272,103 @@ class StrategyKernel:
             power,
         )
         return enable.tolist(), power.tolist()
+
+
+# ---------------------------------------------------------------- TSC1 (EngineSpeedRequest)
+# params slots
+E_MAX_STEP, E_W_WORK, E_W_MAX, E_INERTIA, E_AUX, E_FMEP0, E_FMEP_K, E_DISPLACEMENT = range(8)
+E_WORK_RPM = 8
+N_ENGINE_PARAMS: Final = 9
+
+
+def engine_request(
+    params: np.ndarray,
+    state: np.ndarray,
+    t_in: np.ndarray,
+    regen_in: np.ndarray,
+    power_in: np.ndarray,
+    on_out: np.ndarray,
+    speed_out: np.ndarray,
+) -> None:
+    """EngineSpeedRequest.step for each tick in turn: override on, and the requested
+    speed (rpm); state [omega request, last t (NaN: none)]."""
+    max_step = params[E_MAX_STEP]
+    w_work = params[E_W_WORK]
+    w_max = params[E_W_MAX]
+    inertia = params[E_INERTIA]
+    aux = params[E_AUX]
+    fmep0 = params[E_FMEP0]
+    fmep_k = params[E_FMEP_K]
+    displacement = params[E_DISPLACEMENT]
+    work_rpm = params[E_WORK_RPM]
+    omega_request = state[0]
+    last_t = state[1]
+    for i in range(t_in.shape[0]):
+        t = t_in[i]
+        power_kw = power_in[i]
+        if regen_in[i] == 0 or not math.isfinite(t) or not math.isfinite(power_kw):
+            omega_request = w_work  # reset
+            last_t = math.nan
+            on_out[i] = False
+            speed_out[i] = 0.0
+            continue
+        dt = 0.0
+        if not math.isnan(last_t) and 0.0 < t - last_t <= max_step:
+            dt = t - last_t
+        last_t = t
+        regen_power_w = power_kw * 1000.0
+        # core.energy.requested_omega_step
+        if not (
+            math.isfinite(omega_request) and math.isfinite(regen_power_w) and math.isfinite(dt)
+        ):
+            omega_request = w_work
+        else:
+            omega = min(max(omega_request, w_work), w_max)
+            rpm = omega / RAD_PER_RPM
+            fmep = fmep0 + fmep_k * (rpm - work_rpm) / 1e3
+            sink = aux + max(0.0, fmep) * displacement / (4.0 * math.pi) * omega
+            surplus = max(0.0, regen_power_w) - sink
+            squared = omega * omega + 2.0 * surplus * max(0.0, dt) / inertia
+            omega_request = min(max(math.sqrt(max(squared, 0.0)), w_work), w_max)
+        on_out[i] = True
+        speed_out[i] = omega_request / RAD_PER_RPM
+    state[0] = omega_request
+    state[1] = last_t
+
+
+EngineRequestKernelFunction = Callable[..., None]
+
+
+class EngineRequestKernel:
+    """EngineSpeedRequest.step over runs of ticks, the shaft packed once, the state
+    carried between calls."""
+
+    def __init__(
+        self, spec: EngineSpeedRequest, kernel: EngineRequestKernelFunction = engine_request
+    ) -> None:
+        shaft = spec.shaft
+        self.kernel = kernel
+        params = np.zeros(N_ENGINE_PARAMS)
+        params[E_MAX_STEP] = spec.MAX_STEP_S
+        params[E_W_WORK] = shaft.working_omega
+        params[E_W_MAX] = shaft.max_omega
+        params[E_INERTIA] = shaft.inertia_kgm2
+        params[E_AUX] = shaft.aux_power_w
+        params[E_FMEP0] = shaft.fmep_pa_at_working
+        params[E_FMEP_K] = shaft.fmep_pa_per_krpm
+        params[E_DISPLACEMENT] = shaft.displacement_m3
+        params[E_WORK_RPM] = shaft.working_speed_rpm
+        self._params = params
+        self._state = np.array([shaft.working_omega, math.nan])
+
+    def run(self, t: np.ndarray, regen: np.ndarray, power_kw: np.ndarray) -> list[EngineRequest]:
+        """The TSC1 content of each tick, as EngineSpeedRequest.step gives it."""
+        n = len(t)
+        on = np.empty(n, dtype=np.bool_)
+        speed = np.empty(n)
+        self.kernel(self._params, self._state, t, regen, power_kw, on, speed)
+        control = OverrideMode.SPEED_CONTROL
+        return [
+            EngineRequest(control, s) if o else OVERRIDE_OFF
+            for o, s in zip(on.tolist(), speed.tolist(), strict=True)
+        ]

@@ -94,7 +94,12 @@ from can_gateway.core.strategy import (
     Strategy,
     StrategyConfig,
 )
-from can_gateway.core.strategy_kernel import StrategyKernel, StrategyKernelFunction
+from can_gateway.core.strategy_kernel import (
+    EngineRequestKernel,
+    EngineRequestKernelFunction,
+    StrategyKernel,
+    StrategyKernelFunction,
+)
 from can_gateway.core.supervisor import PhaseSupervisor, SupervisedPhase, SupervisorConfig
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel
 from can_gateway.gateway.commands import CommandEncoder
@@ -384,6 +389,7 @@ class Pipeline:
         self._supervisor_kernel: SupervisorKernel | None = None  # use_supervisor_kernel
         self._account_kernel: AccountKernel | None = None  # use_account_kernel
         self._strategy_kernel: StrategyKernel | None = None  # use_strategy_kernel
+        self._engine_kernel: EngineRequestKernel | None = None  # use_engine_request_kernel
         self._speed_filtered: float | None = None
         self._accel = 0.0
         self._accel_alpha = spec.alpha
@@ -696,6 +702,14 @@ class Pipeline:
         self._strategy_kernel = StrategyKernel.for_strategy(self.strategy, kernel)
         return self._strategy_kernel is not None
 
+    def use_engine_request_kernel(self, kernel: EngineRequestKernelFunction) -> None:
+        """TSC1's request as an array kernel (core.strategy_kernel.engine_request or its
+        compiled form), one call a batch; nothing when TSC1 is off. Before the first tick."""
+        if self.counters.ticks:
+            raise RuntimeError("use_engine_request_kernel: the pipeline has already ticked")
+        if self.engine_request is not None:
+            self._engine_kernel = EngineRequestKernel(self.engine_request, kernel)
+
     def use_account_kernel(self, kernel: AccountKernelFunction) -> None:
         """Keep the energy account with an array kernel (core.energy_kernel.account or its
         compiled form), one call a batch; before the first tick, as use_supervisor_kernel.
@@ -772,15 +786,7 @@ class Pipeline:
             self._node(p, f, ok, s, c)
             for p, f, ok, s, c in zip(pending, faults, inputs_ok, supervised, commands, strict=True)
         ]
-        engine_request = self.engine_request
-        engines = (
-            [
-                engine_request.step(p.sample_t, a.regen, a.power)
-                for p, a in zip(pending, acted, strict=True)
-            ]
-            if engine_request is not None
-            else [None] * len(pending)
-        )
+        engines = self._engine_requests(pending, acted)
         energies = self._account(pending, acted, engines)
         return [
             self._decision_and_commands(p, a, e, kj)
@@ -850,6 +856,28 @@ class Pipeline:
                     fault = FaultCode.ADDRESS_LOST
         power = power_limit_kw if regen else 0.0
         return _Acted(supervised, fault, phase_value, regen, power, may_command, address, network)
+
+    def _engine_requests(
+        self, pending: Sequence[PreparedTick], acted: Sequence[_Acted]
+    ) -> list[EngineRequest | None]:
+        """TSC1's content over the ticks (None each: TSC1 is off)."""
+        engine_request = self.engine_request
+        if engine_request is None:
+            return [None] * len(pending)
+        kernel = self._engine_kernel
+        if kernel is not None:
+            n = len(pending)
+            return list(
+                kernel.run(
+                    np.fromiter((p.sample_t for p in pending), np.float64, n),
+                    np.fromiter((a.regen for a in acted), np.bool_, n),
+                    np.fromiter((a.power for a in acted), np.float64, n),
+                )
+            )
+        return [
+            engine_request.step(p.sample_t, a.regen, a.power)
+            for p, a in zip(pending, acted, strict=True)
+        ]
 
     def _account(
         self,

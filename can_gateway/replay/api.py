@@ -204,7 +204,12 @@ def pipeline_for(settings: Settings, model: str | Path | None, reader: str = "ar
         # The frame reader runs the code live runs; this one the compiled kernels when
         # numba is there (replay/jit.py), which the engine comparison and the golden logs
         # hold to it.
-        from can_gateway.replay.jit import compiled_account, compiled_strategy, compiled_supervise
+        from can_gateway.replay.jit import (
+            compiled_account,
+            compiled_engine_request,
+            compiled_strategy,
+            compiled_supervise,
+        )
 
         supervise = compiled_supervise()
         if supervise is not None:
@@ -212,6 +217,9 @@ def pipeline_for(settings: Settings, model: str | Path | None, reader: str = "ar
         strategy = compiled_strategy()
         if strategy is not None:
             pipeline.use_strategy_kernel(strategy)
+        engine_request = compiled_engine_request()
+        if engine_request is not None:
+            pipeline.use_engine_request_kernel(engine_request)
         account = compiled_account()
         if account is not None:
             pipeline.use_account_kernel(account)

@@ -18,8 +18,15 @@ import numpy as np
 from can_gateway import kernel_compiler
 from can_gateway.core.energy import RegenAccount
 from can_gateway.core.energy_kernel import AccountKernel, AccountKernelFunction, account
-from can_gateway.core.strategy import RegenStrategy
-from can_gateway.core.strategy_kernel import StrategyKernel, StrategyKernelFunction, strategy
+from can_gateway.core.strategy import EngineSpeedRequest, RegenStrategy
+from can_gateway.core.strategy_kernel import (
+    EngineRequestKernel,
+    EngineRequestKernelFunction,
+    StrategyKernel,
+    StrategyKernelFunction,
+    engine_request,
+    strategy,
+)
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel, supervise
 
 
@@ -73,4 +80,19 @@ def compiled_strategy() -> StrategyKernelFunction | None:
     assert state is not None
     empty, flags, ints = np.empty(0), np.empty(0, np.bool_), np.empty(0, np.int64)
     state.run(empty, ints, empty, flags, flags, empty, empty, empty, ints, flags)
+    return kernel
+
+
+@functools.cache
+def compiled_engine_request() -> EngineRequestKernelFunction | None:
+    """core.strategy_kernel.engine_request compiled (cached on disk) and loaded, or None
+    without numba (replay then runs EngineSpeedRequest itself)."""
+    if kernel_compiler() is None:
+        return None
+    import numba
+
+    kernel = cast(EngineRequestKernelFunction, numba.njit(cache=True, nogil=True)(engine_request))
+    EngineRequestKernel(EngineSpeedRequest(), kernel=kernel).run(
+        np.empty(0), np.empty(0, np.bool_), np.empty(0)
+    )
     return kernel
