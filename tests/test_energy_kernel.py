@@ -7,37 +7,21 @@ limits and engine speeds, phases in any order), in runs cut anywhere; interprete
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from kernel_fixtures import golden_results, kernels
 
-from can_gateway.adapters.logfile import read_frames
-from can_gateway.config import Settings
 from can_gateway.core.energy import RegenAccount, ShaftParams
 from can_gateway.core.energy_kernel import AccountKernel, account
-from can_gateway.gateway.ticks import TickDriver
 from can_gateway.paths import default_model
-from can_gateway.replay import pipeline_for
 
 LABELS = ("travel", "loading", "unloading", "unknown")
 
 
-def _kernels() -> list[tuple[str, object]]:
-    kernels: list[tuple[str, object]] = [("interpreted", account)]
-    try:
-        from can_gateway.replay.jit import compiled_account
-    except ImportError:
-        return kernels
-    kernel = compiled_account()
-    if kernel is not None:
-        kernels.append(("compiled", kernel))
-    return kernels
-
-
-KERNELS = _kernels()
+KERNELS = kernels(account, "compiled_account")
 
 optional = st.one_of(
     st.none(),
@@ -154,9 +138,6 @@ def test_a_machine_hour_of_braking_and_cycles(name, kernel) -> None:
     assert spec.total_energy_j > 1e5 and spec.completed_cycles > 80
 
 
-GOLDEN = Path(__file__).parent / "golden" / "inputs"
-
-
 @pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
 @pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
 @pytest.mark.parametrize("batch", [1, 256])
@@ -164,29 +145,16 @@ GOLDEN = Path(__file__).parent / "golden" / "inputs"
 def test_a_pipeline_on_the_kernel_accounts_as_on_the_account(name, kernel, batch, log) -> None:
     """A golden log through TickDriver with the account kernel and with RegenAccount: the
     same results (RecoveredEnergyCycle in every command), the same figures at the end."""
-    frames = list(read_frames(GOLDEN / log))
-
-    def results(use_kernel: bool):
-        pipeline = pipeline_for(Settings(), None, "frames")
-        if use_kernel:
-            pipeline.use_account_kernel(kernel)
-        driver = TickDriver(pipeline, batch=batch)
-        out = []
-        for frame in frames:
-            out += driver.frame(frame)
-        return out + driver.finish(), pipeline.regen_account
-
-    (expected, spec), (got, kept) = results(False), results(True)
+    kept: list = []
+    spec: list = []
+    expected = golden_results(log, batch, lambda p: spec.append(p.regen_account))
+    got = golden_results(
+        log, batch, lambda p: (p.use_account_kernel(kernel), kept.append(p.regen_account))
+    )
     assert got == expected
-    assert (kept.total_energy_j, kept.cycle_energy_j) == (spec.total_energy_j, spec.cycle_energy_j)
-    assert list(kept.completed_cycles_j) == list(spec.completed_cycles_j)
-    assert kept.completed_cycles == spec.completed_cycles
+    (a, b) = (kept[0], spec[0])
+    assert (a.total_energy_j, a.cycle_energy_j) == (b.total_energy_j, b.cycle_energy_j)
+    assert list(a.completed_cycles_j) == list(b.completed_cycles_j)
+    assert a.completed_cycles == b.completed_cycles
     if log == "clean.log":
-        assert spec.total_energy_j > 0  # regeneration happened: the account had work
-
-
-def test_the_account_kernel_is_chosen_before_the_first_tick() -> None:
-    pipeline = pipeline_for(Settings(), None, "frames")
-    pipeline.tick(1.0)
-    with pytest.raises(RuntimeError, match="already ticked"):
-        pipeline.use_account_kernel(account)
+        assert b.total_energy_j > 0  # regeneration happened: the account had work

@@ -6,14 +6,13 @@ non-finite inputs, faults, phase changes, runs cut anywhere), interpreted and co
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from kernel_fixtures import golden_results, kernels
 
-from can_gateway.adapters.logfile import read_frames
 from can_gateway.config import Settings
 from can_gateway.core.contracts import FaultCode
 from can_gateway.core.energy import ShaftParams
@@ -26,24 +25,9 @@ from can_gateway.core.strategy_kernel import (
     strategy,
 )
 from can_gateway.core.supervisor import SupervisedPhase
-from can_gateway.gateway.ticks import TickDriver
 from can_gateway.paths import default_model
-from can_gateway.replay import pipeline_for
 
-
-def _kernels() -> list[tuple[str, object]]:
-    kernels: list[tuple[str, object]] = [("interpreted", strategy)]
-    try:
-        from can_gateway.replay.jit import compiled_strategy
-    except ImportError:
-        return kernels
-    kernel = compiled_strategy()
-    if kernel is not None:
-        kernels.append(("compiled", kernel))
-    return kernels
-
-
-KERNELS = _kernels()
+KERNELS = kernels(strategy, "compiled_strategy")
 odd = st.sampled_from([math.nan, math.inf, -math.inf])
 
 
@@ -177,56 +161,27 @@ def test_an_hour_of_braking_in_travel(name, kernel) -> None:
     assert sum(e for e, _ in expected) > 1000
 
 
-GOLDEN = Path(__file__).parent / "golden" / "inputs"
-
-
 @pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
 @pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
 @pytest.mark.parametrize("batch", [1, 256])
 @pytest.mark.parametrize("scope", ["travel_braking", "loaded_forward"])
-def test_a_pipeline_on_the_kernel_commands_as_on_the_strategy(name, kernel, batch, scope) -> None:
+@pytest.mark.parametrize("log", ["clean.log", "damaged.log"])
+def test_a_pipeline_on_the_kernel_commands_as_on_the_strategy(name, kernel, batch, scope, log):
     """The golden logs through TickDriver with the strategy kernel and with RegenStrategy:
     the same results, and RegenEnable 1 in some of them."""
     settings = Settings.model_validate({"strategy": {"scope": scope}})
-    for log in ("clean.log", "damaged.log"):
-        frames = list(read_frames(GOLDEN / log))
-
-        def results(use_kernel: bool, frames: list = frames) -> list:
-            pipeline = pipeline_for(settings, None, "frames")
-            if use_kernel:
-                assert pipeline.use_strategy_kernel(kernel)
-            driver = TickDriver(pipeline, batch=batch)
-            out = []
-            for frame in frames:
-                out += driver.frame(frame)
-            return out + driver.finish()
-
-        expected, got = results(False), results(True)
-        assert got == expected
-        if log == "clean.log":
-            assert any(r.decision.regen for r in expected)
+    expected = golden_results(log, batch, settings=settings)
+    chosen: list[bool] = []
+    got = golden_results(
+        log, batch, lambda p: chosen.append(p.use_strategy_kernel(kernel)), settings
+    )
+    assert chosen == [True]
+    assert got == expected
+    if log == "clean.log":
+        assert any(r.decision.regen for r in expected)
 
 
-def test_the_strategy_kernel_is_chosen_before_the_first_tick() -> None:
-    pipeline = pipeline_for(Settings(), None, "frames")
-    pipeline.tick(1.0)
-    with pytest.raises(RuntimeError, match="already ticked"):
-        pipeline.use_strategy_kernel(strategy)
-
-
-def _engine_kernels() -> list[tuple[str, object]]:
-    kernels: list[tuple[str, object]] = [("interpreted", engine_request)]
-    try:
-        from can_gateway.replay.jit import compiled_engine_request
-    except ImportError:
-        return kernels
-    kernel = compiled_engine_request()
-    if kernel is not None:
-        kernels.append(("compiled", kernel))
-    return kernels
-
-
-ENGINE_KERNELS = _engine_kernels()
+ENGINE_KERNELS = kernels(engine_request, "compiled_engine_request")
 
 
 @st.composite
@@ -271,18 +226,7 @@ def test_the_tsc1_kernel_requests_as_the_engine_speed_request(name, kernel, stre
 def test_a_pipeline_on_the_tsc1_kernel_sends_as_on_the_request(name, kernel, batch) -> None:
     """The clean golden log with the TSC1 kernel and with EngineSpeedRequest: the same
     results (the TSC1 frames among them), and the override on in some ticks."""
-    frames = list(read_frames(GOLDEN / "clean.log"))
-
-    def results(use_kernel: bool) -> list:
-        pipeline = pipeline_for(Settings(), None, "frames")
-        if use_kernel:
-            pipeline.use_engine_request_kernel(kernel)
-        driver = TickDriver(pipeline, batch=batch)
-        out = []
-        for frame in frames:
-            out += driver.frame(frame)
-        return out + driver.finish()
-
-    expected, got = results(False), results(True)
+    expected = golden_results("clean.log", batch)
+    got = golden_results("clean.log", batch, lambda p: p.use_engine_request_kernel(kernel))
     assert got == expected
     assert any(r.decision.regen for r in expected)

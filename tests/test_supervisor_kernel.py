@@ -6,38 +6,26 @@ in runs cut anywhere, interpreted and (when numba is installed) compiled."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from kernel_fixtures import golden_results, kernels
 
-from can_gateway.adapters.logfile import read_frames
 from can_gateway.config import Settings
 from can_gateway.core.contracts import FaultCode
+from can_gateway.core.energy_kernel import account
+from can_gateway.core.strategy_kernel import engine_request, strategy
 from can_gateway.core.supervisor import PhaseSupervisor, SupervisorConfig
 from can_gateway.core.supervisor_kernel import SupervisorKernel, supervise
-from can_gateway.gateway.ticks import TickDriver
 from can_gateway.paths import default_model
 from can_gateway.replay import pipeline_for
 
 FAULTS = list(FaultCode)
 
 
-def _kernels() -> list[tuple[str, object]]:
-    kernels: list[tuple[str, object]] = [("interpreted", supervise)]
-    try:
-        from can_gateway.replay.jit import compiled_supervise
-    except ImportError:
-        return kernels
-    kernel = compiled_supervise()
-    if kernel is not None:
-        kernels.append(("compiled", kernel))
-    return kernels
-
-
-KERNELS = _kernels()
+KERNELS = kernels(supervise, "compiled_supervise")
 
 
 @st.composite
@@ -175,35 +163,31 @@ def test_a_long_run_of_a_model_that_follows_a_y_cycle(name, kernel) -> None:
     assert {d.phase for d in got} >= {0, 1, 2, 3}  # it did walk the cycle
 
 
-GOLDEN = Path(__file__).parent / "golden" / "inputs"
-
-
 @pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
 @pytest.mark.parametrize(("name", "kernel"), KERNELS, ids=[k[0] for k in KERNELS])
 @pytest.mark.parametrize("batch", [1, 7, 256])
 def test_a_pipeline_on_the_kernel_decides_as_on_the_supervisor(name, kernel, batch) -> None:
     """The damaged golden log through TickDriver, tick by tick (decide) and in batches
     (decide_batch), with the kernel and with PhaseSupervisor: the same results."""
-    frames = list(read_frames(GOLDEN / "damaged.log"))
-
-    def results(use_kernel: bool) -> list:
-        pipeline = pipeline_for(Settings(), None, "frames")
-        if use_kernel:
-            pipeline.use_supervisor_kernel(kernel)
-        driver = TickDriver(pipeline, batch=batch)
-        out = []
-        for frame in frames:
-            out += driver.frame(frame)
-        return out + driver.finish()
-
-    expected, got = results(False), results(True)
+    expected = golden_results("damaged.log", batch)
+    got = golden_results("damaged.log", batch, lambda p: p.use_supervisor_kernel(kernel))
     assert len(got) == len(expected) > 1000
     assert got == expected
     assert {r.decision.phase for r in got} >= {"travel", "loading", "unloading", "unknown"}
 
 
-def test_the_kernel_is_chosen_before_the_first_tick() -> None:
+@pytest.mark.parametrize(
+    ("use", "kernel"),
+    [
+        ("use_supervisor_kernel", supervise),
+        ("use_strategy_kernel", strategy),
+        ("use_engine_request_kernel", engine_request),
+        ("use_account_kernel", account),
+    ],
+)
+def test_a_kernel_is_chosen_before_the_first_tick(use, kernel) -> None:
+    """Its state would start where the object's left off: refused once the pipeline ticked."""
     pipeline = pipeline_for(Settings(), None, "frames")
     pipeline.tick(1.0)
     with pytest.raises(RuntimeError, match="already ticked"):
-        pipeline.use_supervisor_kernel(supervise)
+        getattr(pipeline, use)(kernel)

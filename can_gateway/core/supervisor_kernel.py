@@ -73,8 +73,8 @@ N_STATE_I: Final = 11
 S_LAST_T, S_LOW_SINCE, S_LAST_ARRIVAL = 4, 5, 6
 N_STATE_F: Final = 7
 # pend_i slots (one row per sample waiting for its lag)
-P_GIVEN, P_HAS_PROBS, P_VALID, P_INPUT_FAULT, P_FAULT, P_HAS_EVIDENCE = 0, 1, 2, 3, 4, 5
-N_PEND_I: Final = 6
+P_GIVEN, P_HAS_PROBS, P_VALID, P_INPUT_FAULT, P_FAULT = 0, 1, 2, 3, 4
+N_PEND_I: Final = 5
 # params_f slots: the transition matrix row-major 0..15, then
 F_INV_PRIOR, F_WEIGHT, F_MIN_CONF, F_HOLD_S, F_TOLERANCE = 16, 19, 20, 21, 22
 N_PARAMS_F: Final = 23
@@ -188,23 +188,44 @@ def supervise(
         # ---- with a lag the sample waits; the oldest waiting one is decided
         use_lookahead = False
         forced = NO_FAULT
+        # without a lag the sample is decided at once; with one, the oldest waiting
+        d_t = t
+        d_given = given
+        d_has_probs = has_probs
+        d_valid = valid
+        d_input_fault = input_fault
+        d_p0, d_p1, d_p2 = p0, p1, p2
+        d_e0, d_e1, d_e2, d_e3 = e0, e1, e2, e3
         if lag > 0:
-            slot = (head + count) % lag if count < lag else head
-            if count < lag:
-                pend_t[slot] = t
-                pend_i[slot, P_GIVEN] = 1 if given else 0
-                pend_i[slot, P_HAS_PROBS] = 1 if has_probs else 0
-                pend_i[slot, P_VALID] = 1 if valid else 0
-                pend_i[slot, P_INPUT_FAULT] = input_fault
-                pend_i[slot, P_FAULT] = a_fault
-                pend_i[slot, P_HAS_EVIDENCE] = 1 if has_probs else 0
-                pend_probs[slot, 0] = p0
-                pend_probs[slot, 1] = p1
-                pend_probs[slot, 2] = p2
-                pend_evidence[slot, 0] = e0
-                pend_evidence[slot, 1] = e1
-                pend_evidence[slot, 2] = e2
-                pend_evidence[slot, 3] = e3
+            full = count == lag
+            if full:  # the oldest (at head) is decided; the new sample takes its slot
+                d_t = pend_t[head]
+                d_given = pend_i[head, P_GIVEN] != 0
+                d_has_probs = pend_i[head, P_HAS_PROBS] != 0
+                d_valid = pend_i[head, P_VALID] != 0
+                d_input_fault = pend_i[head, P_INPUT_FAULT]
+                d_p0 = pend_probs[head, 0]
+                d_p1 = pend_probs[head, 1]
+                d_p2 = pend_probs[head, 2]
+                d_e0 = pend_evidence[head, 0]
+                d_e1 = pend_evidence[head, 1]
+                d_e2 = pend_evidence[head, 2]
+                d_e3 = pend_evidence[head, 3]
+            slot = head if full else (head + count) % lag
+            pend_t[slot] = t
+            pend_i[slot, P_GIVEN] = 1 if given else 0
+            pend_i[slot, P_HAS_PROBS] = 1 if has_probs else 0
+            pend_i[slot, P_VALID] = 1 if valid else 0
+            pend_i[slot, P_INPUT_FAULT] = input_fault
+            pend_i[slot, P_FAULT] = a_fault
+            pend_probs[slot, 0] = p0
+            pend_probs[slot, 1] = p1
+            pend_probs[slot, 2] = p2
+            pend_evidence[slot, 0] = e0
+            pend_evidence[slot, 1] = e1
+            pend_evidence[slot, 2] = e2
+            pend_evidence[slot, 3] = e3
+            if not full:  # fewer than lag samples yet: an UNKNOWN placeholder
                 count += 1
                 out_t[i] = t
                 out_phase[i] = UNKNOWN
@@ -214,33 +235,6 @@ def supervise(
                 out_changed[i] = False
                 out_placeholder[i] = True
                 continue
-            # the oldest (at head) is decided; the new sample takes its slot at the end
-            d_t = pend_t[head]
-            d_given = pend_i[head, P_GIVEN] != 0
-            d_has_probs = pend_i[head, P_HAS_PROBS] != 0
-            d_valid = pend_i[head, P_VALID] != 0
-            d_input_fault = pend_i[head, P_INPUT_FAULT]
-            d_p0 = pend_probs[head, 0]
-            d_p1 = pend_probs[head, 1]
-            d_p2 = pend_probs[head, 2]
-            d_e0 = pend_evidence[head, 0]
-            d_e1 = pend_evidence[head, 1]
-            d_e2 = pend_evidence[head, 2]
-            d_e3 = pend_evidence[head, 3]
-            pend_t[head] = t
-            pend_i[head, P_GIVEN] = 1 if given else 0
-            pend_i[head, P_HAS_PROBS] = 1 if has_probs else 0
-            pend_i[head, P_VALID] = 1 if valid else 0
-            pend_i[head, P_INPUT_FAULT] = input_fault
-            pend_i[head, P_FAULT] = a_fault
-            pend_i[head, P_HAS_EVIDENCE] = 1 if has_probs else 0
-            pend_probs[head, 0] = p0
-            pend_probs[head, 1] = p1
-            pend_probs[head, 2] = p2
-            pend_evidence[head, 0] = e0
-            pend_evidence[head, 1] = e1
-            pend_evidence[head, 2] = e2
-            pend_evidence[head, 3] = e3
             head = (head + 1) % lag
             # the samples after it, oldest first: the first fault among them acts at once
             for k in range(lag):
@@ -249,14 +243,6 @@ def supervise(
                     forced = f
                     break
             use_lookahead = forced == NO_FAULT
-        else:
-            d_t = t
-            d_given = given
-            d_has_probs = has_probs
-            d_valid = valid
-            d_input_fault = input_fault
-            d_p0, d_p1, d_p2 = p0, p1, p2
-            d_e0, d_e1, d_e2, d_e3 = e0, e1, e2, e3
 
         # ---- decide the sample d
         previous_phase = phase
@@ -330,7 +316,7 @@ def supervise(
                 g0 = g1 = g2 = g3 = 1.0
                 for k in range(lag - 1, -1, -1):
                     r = (head + k) % lag
-                    if pend_i[r, P_HAS_EVIDENCE] != 0:
+                    if pend_i[r, P_HAS_PROBS] != 0:  # its evidence
                         g0 = g0 * pend_evidence[r, 0]
                         g1 = g1 * pend_evidence[r, 1]
                         g2 = g2 * pend_evidence[r, 2]

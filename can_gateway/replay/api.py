@@ -193,8 +193,8 @@ def reader_name(name: str) -> str:
 
 def pipeline_for(settings: Settings, model: str | Path | None, reader: str = "arrays") -> Pipeline:
     """The Pipeline a reader replays with (StartupError as build_pipeline raises it): the
-    array reader's builds its windows per batch on arrays (feeds.ArrayFeed) and decides
-    each batch's supervisor in one kernel call."""
+    array reader's builds its windows per batch on arrays (feeds.ArrayFeed) and runs the
+    decide stages a kernel restates as compiled kernels, one call a batch."""
     from can_gateway.gateway.runtime import build_pipeline
 
     if reader_name(reader) == "arrays":
@@ -204,25 +204,9 @@ def pipeline_for(settings: Settings, model: str | Path | None, reader: str = "ar
         # The frame reader runs the code live runs; this one the compiled kernels when
         # numba is there (replay/jit.py), which the engine comparison and the golden logs
         # hold to it.
-        from can_gateway.replay.jit import (
-            compiled_account,
-            compiled_engine_request,
-            compiled_strategy,
-            compiled_supervise,
-        )
+        from can_gateway.replay.jit import use_compiled_kernels
 
-        supervise = compiled_supervise()
-        if supervise is not None:
-            pipeline.use_supervisor_kernel(supervise)
-        strategy = compiled_strategy()
-        if strategy is not None:
-            pipeline.use_strategy_kernel(strategy)
-        engine_request = compiled_engine_request()
-        if engine_request is not None:
-            pipeline.use_engine_request_kernel(engine_request)
-        account = compiled_account()
-        if account is not None:
-            pipeline.use_account_kernel(account)
+        use_compiled_kernels(pipeline)
         return pipeline
     return build_pipeline(settings, model)
 

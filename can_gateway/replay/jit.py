@@ -11,7 +11,8 @@ kernels run interpreted only in the tests that hold them to it.
 from __future__ import annotations
 
 import functools
-from typing import cast
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
@@ -28,71 +29,76 @@ from can_gateway.core.strategy_kernel import (
     strategy,
 )
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel, supervise
+from can_gateway.gateway.pipeline import Pipeline
+
+K = TypeVar("K", bound=Callable[..., None])
+
+_EMPTY, _FLAGS, _INTS = np.empty(0), np.empty(0, np.bool_), np.empty(0, np.int64)
+
+
+def _compiled(function: K, warm_up: Callable[[Any], object]) -> K | None:
+    """`function` compiled with numba's disk cache and loaded now, at start-up, by
+    `warm_up` (a call with the argument types of every later one); None without numba."""
+    if kernel_compiler() is None:
+        return None
+    import numba
+
+    kernel = cast(K, numba.njit(cache=True, nogil=True)(function))
+    warm_up(kernel)
+    return kernel
 
 
 @functools.cache
 def compiled_supervise() -> SuperviseKernel | None:
-    """core.supervisor_kernel.supervise compiled (cached on disk) and loaded, or None
-    without numba: interpreted, the kernel is slower than the object it restates
-    (measured: docs/design.md), so replay then runs PhaseSupervisor itself."""
-    if kernel_compiler() is None:
-        return None
-    import numba
-
-    kernel = cast(SuperviseKernel, numba.njit(cache=True, nogil=True)(supervise))
-    # Compile or load it now, at start-up, with the argument types of every later call.
-    SupervisorKernel(kernel=kernel).run(
-        np.empty(0),
-        np.empty(0, np.bool_),
-        np.empty((0, 3)),
-        np.empty(0, np.bool_),
-        np.empty(0, np.int64),
+    """core.supervisor_kernel.supervise compiled, or None (replay runs PhaseSupervisor)."""
+    return _compiled(
+        supervise,
+        lambda k: SupervisorKernel(kernel=k).run(_EMPTY, _FLAGS, np.empty((0, 3)), _FLAGS, _INTS),
     )
-    return kernel
-
-
-@functools.cache
-def compiled_account() -> AccountKernelFunction | None:
-    """core.energy_kernel.account compiled (cached on disk) and loaded, or None without
-    numba (replay then runs RegenAccount itself)."""
-    if kernel_compiler() is None:
-        return None
-    import numba
-
-    kernel = cast(AccountKernelFunction, numba.njit(cache=True, nogil=True)(account))
-    empty, flags = np.empty(0), np.empty(0, np.bool_)
-    AccountKernel(RegenAccount(), kernel=kernel).run(
-        empty, np.empty(0, np.int64), flags, empty, flags, empty, flags, empty, flags
-    )
-    return kernel
 
 
 @functools.cache
 def compiled_strategy() -> StrategyKernelFunction | None:
-    """core.strategy_kernel.strategy compiled (cached on disk) and loaded, or None without
-    numba (replay then runs RegenStrategy itself)."""
-    if kernel_compiler() is None:
-        return None
-    import numba
-
-    kernel = cast(StrategyKernelFunction, numba.njit(cache=True, nogil=True)(strategy))
-    state = StrategyKernel.for_strategy(RegenStrategy(), kernel=kernel)
-    assert state is not None
-    empty, flags, ints = np.empty(0), np.empty(0, np.bool_), np.empty(0, np.int64)
-    state.run(empty, ints, empty, flags, flags, empty, empty, empty, ints, flags)
-    return kernel
+    """core.strategy_kernel.strategy compiled, or None (replay runs RegenStrategy)."""
+    return _compiled(
+        strategy,
+        lambda k: StrategyKernel(RegenStrategy(), k).run(
+            _EMPTY, _INTS, _EMPTY, _FLAGS, _FLAGS, _EMPTY, _EMPTY, _EMPTY, _INTS, _FLAGS
+        ),
+    )
 
 
 @functools.cache
 def compiled_engine_request() -> EngineRequestKernelFunction | None:
-    """core.strategy_kernel.engine_request compiled (cached on disk) and loaded, or None
-    without numba (replay then runs EngineSpeedRequest itself)."""
-    if kernel_compiler() is None:
-        return None
-    import numba
-
-    kernel = cast(EngineRequestKernelFunction, numba.njit(cache=True, nogil=True)(engine_request))
-    EngineRequestKernel(EngineSpeedRequest(), kernel=kernel).run(
-        np.empty(0), np.empty(0, np.bool_), np.empty(0)
+    """core.strategy_kernel.engine_request compiled, or None (EngineSpeedRequest)."""
+    return _compiled(
+        engine_request,
+        lambda k: EngineRequestKernel(EngineSpeedRequest(), k).run(_EMPTY, _FLAGS, _EMPTY),
     )
-    return kernel
+
+
+@functools.cache
+def compiled_account() -> AccountKernelFunction | None:
+    """core.energy_kernel.account compiled, or None (replay runs RegenAccount)."""
+    return _compiled(
+        account,
+        lambda k: AccountKernel(RegenAccount(), k).run(
+            _EMPTY, _INTS, _FLAGS, _EMPTY, _FLAGS, _EMPTY, _FLAGS, _EMPTY, _FLAGS
+        ),
+    )
+
+
+def use_compiled_kernels(pipeline: Pipeline) -> None:
+    """Give a pipeline that has not ticked yet every compiled kernel there is (nothing
+    without numba): the supervisor, the strategy (when its kind has one), TSC1's request
+    and the energy account."""
+    uses: tuple[tuple[Callable[[Any], object], Callable[[], object]], ...] = (
+        (pipeline.use_supervisor_kernel, compiled_supervise),
+        (pipeline.use_strategy_kernel, compiled_strategy),
+        (pipeline.use_engine_request_kernel, compiled_engine_request),
+        (pipeline.use_account_kernel, compiled_account),
+    )
+    for use, compiled in uses:
+        kernel = compiled()
+        if kernel is not None:
+            use(kernel)
