@@ -199,6 +199,10 @@ class Fuzzer:
         self.logs_compared = 0
         self.log_frames_compared = 0
         self.log_mismatches = 0
+        self.log_decisions_compared = 0
+        self.log_commands_compared = 0
+        self.logs_refused = 0  # both readers refused the log with the same LogFormatError
+        self.compare_crashes = 0
         self.model_path: Path | None = None
 
     # -- frames -------------------------------------------------------------
@@ -457,10 +461,13 @@ class Fuzzer:
         return False
 
     def _compare_engines(self, index: int) -> None:
-        """Write the stretch as a candump log; batch and stream replays must be equal."""
-        import json
+        """Write the stretch as a candump log; the array and the frame reader (batch and
+        stream) must give the same decisions and frames sent. Only a LogFormatError may
+        come out, and then the same one from both; anything else is a crash of the
+        comparison, so a call the replay API no longer takes cannot pass as equal."""
         import tempfile
 
+        from can_gateway.adapters.logfile import LogFormatError
         from can_gateway.config import Settings
         from can_gateway.replay import pipeline_for, replay_log
 
@@ -474,29 +481,36 @@ class Fuzzer:
                         ident = f"{(can_id | (0x20000000 if flags['is_error'] else 0)):08X}"
                     payload = "R" if flags["is_remote"] else data.hex().upper()
                     f.write(f"({t:.6f}) can0 {ident}#{payload}\n")
-            outputs = []
-            for engine in ("batch", "stream"):
+            outputs: list[tuple[list[str], list[tuple[float, int, bytes]]] | tuple[str, str]] = []
+            for reader in ("arrays", "frames"):
                 decisions: list[str] = []
                 sent: list[tuple[float, int, bytes]] = []
                 try:
                     replay_log(
-                        pipeline_for(Settings(), self.model_path, engine),
+                        pipeline_for(Settings(), self.model_path, reader),
                         log,
-                        engine=engine,
-                        on_decision=lambda d, out=decisions: out.append(
-                            json.dumps(d, sort_keys=True)
-                        ),
+                        reader=reader,
+                        on_decision=lambda d, out=decisions: out.append(d.line()),
                         on_command=lambda t, i, b, out=sent: out.append((t, i, b)),
                         notes=[],
                     )
                     outputs.append((decisions, sent))
-                except Exception as exc:  # a log format error must be the same in both
+                except LogFormatError as exc:  # a log format error must be the same in both
                     outputs.append((type(exc).__name__, str(exc)))
+                except Exception:
+                    self.compare_crashes += 1
+                    self._report(f"{reader} replay crash", index, traceback.format_exc(limit=6))
+                    return
         self.logs_compared += 1
         self.log_frames_compared += len(self.segment)
-        if outputs[0] != outputs[1]:
+        a, b = outputs
+        if isinstance(a[0], list):
+            self.log_decisions_compared += len(a[0])
+            self.log_commands_compared += len(a[1])
+        else:
+            self.logs_refused += 1
+        if a != b:
             self.log_mismatches += 1
-            a, b = outputs
             first = next(
                 (i for i, (x, y) in enumerate(zip(a[0], b[0], strict=False)) if x != y), None
             )
@@ -633,7 +647,10 @@ def main(argv: list[str] | None = None) -> int:
         if fuzzer.log_every:
             print(
                 f"batch == stream: {fuzzer.logs_compared} logs ({fuzzer.log_frames_compared:,} "
-                f"frames) replayed by both engines, {fuzzer.log_mismatches} differ"
+                f"frames) replayed by both readers, {fuzzer.log_decisions_compared:,} decisions "
+                f"and {fuzzer.log_commands_compared:,} frames sent compared, "
+                f"{fuzzer.logs_refused} refused alike, {fuzzer.log_mismatches} differ, "
+                f"{fuzzer.compare_crashes} replay crashes"
             )
     share = fuzzer.valid_samples / max(fuzzer.samples, 1)
     print(f"samples: {fuzzer.samples:,}, valid {fuzzer.valid_samples:,} ({share:.1%})")
@@ -650,6 +667,7 @@ def main(argv: list[str] | None = None) -> int:
         or fuzzer.violations
         or fuzzer.mismatches
         or fuzzer.log_mismatches
+        or fuzzer.compare_crashes
     )
     return 1 if failed else 0
 
