@@ -882,3 +882,18 @@ def test_the_level_of_a_small_steady_pressure_holds_between_samples() -> None:
     x[:, BUCKET] = 0.75  # under 1 bar: still a magnitude, not decaying away
     cfg = EnvelopeConfig(level_tau_s=0.5, level_quantile=0.5)
     assert fit_envelope(x, config=cfg)["levels"]["training"]["BucketCylPressureDiff"] == 0.75
+
+
+def test_a_spacing_within_a_nanosecond_of_the_last_keeps_the_low_pass_factors() -> None:
+    """The factors are recomputed only when the spacing changes by more than 1 ns: after a
+    repeated timestamp (spacing 0: the low-pass takes nothing) a step of exactly 1 ns
+    still takes nothing, however far the new sample is from the filtered value."""
+    from can_gateway.core.ood import _LevelTracker
+
+    tracker = _LevelTracker([0], tau_s=60.0, prefilter_tau_s=0.1)
+    tracker.step(0.0, [0.0])
+    tracker.step(0.0, [0.0])  # spacing 0: alpha 0, decay 1
+    assert tracker.step(1e-9, [1e6]) == [0.0]
+    assert tracker.filtered == [0.0]
+    # more than 1 ns: the factors follow the new spacing, and the sample moves the low-pass
+    assert tracker.step(1e-9 + 0.02, [1e6])[0] == pytest.approx(1e6 * 0.02 / 0.12)
