@@ -215,9 +215,16 @@ def load_model_bundle(path: str | Path) -> ModelBundle:
         raise ModelError(
             f"model {onnx_path.name} expects other units for {', '.join(diff) or 'its inputs'}"
         )
-    if abs(float(inputs.get("sample_period_s", -1.0)) - SAMPLE_PERIOD_S) > 1e-9:
+    # a JSON number (not a bool, not a string), within 1 ns of the gateway's; NaN is not
+    period = inputs.get("sample_period_s")
+    if (
+        isinstance(period, bool)
+        or not isinstance(period, int | float)
+        or not abs(period - SAMPLE_PERIOD_S) <= 1e-9
+    ):
         raise ModelError(f"model {onnx_path.name} was trained at another sample rate")
-    classes = (sidecar.get("outputs") or {}).get("classes")
+    outputs = sidecar.get("outputs")
+    classes = outputs.get("classes") if isinstance(outputs, dict) else None
     if classes != list(CLASS_NAMES):
         raise ModelError(
             f"model {onnx_path.name} predicts classes {classes}, expected {list(CLASS_NAMES)}"
