@@ -5,6 +5,8 @@ No bus and no clock: every call gets its time, every answer is checked byte for 
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from can_gateway.config import ConfigError, Settings, j1939_node_config, load_settings
@@ -12,6 +14,7 @@ from can_gateway.core.contracts import FaultCode
 from can_gateway.core.j1939 import (
     CLAIM_TRANSITIONS,
     FAULT_DTCS,
+    NULL_ADDRESS,
     PROPRIETARY_SPN_RANGE,
     ClaimInput,
     ClaimState,
@@ -21,12 +24,16 @@ from can_gateway.core.j1939 import (
     Lamp,
     Name,
     NodeConfig,
+    NodeEvent,
     NodeEventKind,
     Pgn,
     TxFrame,
     encode_diagnostic,
+    encode_dtc,
+    is_pdu1,
     make_id,
     parse_id,
+    software_id_payload,
 )
 
 OURS = Name(identity_number=1000, manufacturer_code=100)
@@ -708,3 +715,405 @@ def test_each_request_answered_is_counted_once() -> None:
     assert node.counters()["requests_answered"] == before + 3
     node.on_frame(1.1, *request(0x24, 0x80, Pgn.SOFTWARE_ID))
     assert node.counters()["requests_answered"] == before + 4
+
+
+# --- rules held at their edges (each a behaviour a wrong version of the node would break) --
+
+TP_CM_80 = 0x1CECFF80
+TP_DT_80 = 0x1CEBFF80
+DM1_80 = 0x18FECA80
+# identity number 69: NAME % 154 == 153, the longest Cannot Claim delay (153 ms)
+SLOW = Name(identity_number=69)
+
+
+def _lose_to_cannot_claim(name: Name = SLOW) -> J1939Node:
+    """A capable node whose one-address range is taken at t = 1.0: Cannot Claim."""
+    node = claimed_node(name=name, preferred=128, address_range=(128, 128))
+    assert node.on_frame(1.0, *claim_from(128, Name(identity_number=1))) == [
+        TxFrame(CANNOT_CLAIM_ID, name.to_bytes())
+    ]
+    assert node.state is ClaimState.CANNOT_CLAIM
+    return node
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"priority": 8}, "priority 8 is outside 0..7"),
+        ({"priority": -1}, "priority -1 is outside 0..7"),
+        ({"pgn": 0x40000}, "pgn 262144 is outside 0..262143"),
+        ({"source": 256}, "source 256 is outside 0..255"),
+        ({"destination": 256}, "destination 256 is outside 0..255"),
+    ],
+)
+def test_make_id_names_the_field_that_is_out_of_range(
+    changes: dict[str, int], message: str
+) -> None:
+    args = {"pgn": int(Pgn.REQUEST), "source": 0x80, "destination": 0xFF, "priority": 6}
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        make_id(**(args | changes))
+
+
+def test_make_id_takes_every_field_up_to_its_limits() -> None:
+    assert make_id(Pgn.REQUEST, 0, 0, priority=0) == 0x00EA0000
+    assert make_id(Pgn.REQUEST, 0xFF, 0xFF, priority=7) == 0x1CEAFFFF
+    assert make_id(0x3FFFF, 0x80) == (6 << 26) | (0x3FFFF << 8) | 0x80
+    with pytest.raises(ValueError, match=r"^can_id 536870912 is outside 0\.\.536870911$"):
+        parse_id(1 << 29)
+
+
+def test_pdu_format_240_is_the_first_pdu2_one() -> None:
+    assert is_pdu1(0xEF00) and not is_pdu1(0xF000)
+    # a PDU2 PGN's low byte is its group extension, not a destination
+    assert make_id(0xF004, 0x80) == 0x18F00480
+    assert parse_id(0x18F00480) == (6, 0xF004, 0xFF, 0x80)
+    assert parse_id(0x18EF2180) == (6, 0xEF00, 0x21, 0x80)
+
+
+def test_dtc_fields_are_checked_by_name_up_to_their_limits() -> None:
+    # SPN 2^19 - 1, FMI 31, occurrence count 127: every bit set, the CM bit 0
+    assert encode_dtc(Dtc((1 << 19) - 1, 31, 127)) == bytes((0xFF, 0xFF, 0xFF, 0x7F))
+    for dtc, message in [
+        (Dtc(1 << 19, 0, 0), "SPN 524288 is outside 0..524287"),
+        (Dtc(0, 32, 0), "FMI 32 is outside 0..31"),
+        (Dtc(0, 0, 128), "occurrence count 128 is outside 0..127"),
+    ]:
+        with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+            encode_dtc(dtc)
+
+
+def test_each_lamp_has_its_own_two_bits() -> None:
+    assert encode_diagnostic([Lamp.AMBER_WARNING, Lamp.PROTECT], [])[0] == 0b0000_0101
+    assert encode_diagnostic(list(Lamp), [])[0] == 0b0101_0101
+
+
+def test_text_fields_are_refused_by_name() -> None:
+    with pytest.raises(ValueError, match=r"^software version 'a\*b' must be ASCII"):
+        software_id_payload("a*b")
+    with pytest.raises(ValueError, match=r"^EcuIdentification\.serial_number 'é' must be ASCII"):
+        EcuIdentification(serial_number="é")
+    with pytest.raises(ValueError, match=r"^NAME 18446744073709551616 is outside"):
+        Name.from_int(1 << 64)
+
+
+def test_a_name_without_the_self_configurable_bit_reads_back_as_not_capable() -> None:
+    name = Name.from_int(5)
+    assert name.arbitrary_address_capable is False
+    assert name == Name(
+        identity_number=5, function=0, industry_group=0, arbitrary_address_capable=False
+    )
+    assert Name.from_int(5 | 1 << 63).arbitrary_address_capable is True
+
+
+def test_node_config_takes_address_0_and_names_the_bound_it_refuses() -> None:
+    config = NodeConfig(
+        name=OURS, preferred_address=0, software_version="1", address_range=(0, 253)
+    )
+    assert config.preferred_address == 0 and config.address_range == (0, 253)
+    for bounds, message in [
+        ((254, 254), "address_range minimum 254 is outside 0..253"),
+        ((128, 254), "address_range maximum 254 is outside 0..253"),
+    ]:
+        with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+            NodeConfig(name=OURS, preferred_address=1, software_version="1", address_range=bounds)
+
+
+def test_an_identification_of_1785_bytes_fits_bam_and_one_more_does_not() -> None:
+    fits = NodeConfig(name=OURS, preferred_address=1, software_version="x" * 1783)
+    assert len(software_id_payload(fits.software_version)) == 1785
+    with pytest.raises(ValueError, match="^identification of 1786 bytes exceeds 1785$"):
+        NodeConfig(name=OURS, preferred_address=1, software_version="x" * 1784)
+
+
+def test_address_lost_handed_over_is_refused_in_so_many_words() -> None:
+    node = claimed_node()
+    with pytest.raises(
+        ValueError, match="^ADDRESS_LOST is the node's own fault; do not hand it over$"
+    ):
+        node.set_faults(1.0, frozenset({FaultCode.ADDRESS_LOST}))
+
+
+def test_a_transition_the_table_does_not_have_is_an_error_naming_it() -> None:
+    node = make_node()
+    with pytest.raises(
+        RuntimeError, match="^no claim transition from ClaimState.UNCLAIMED on ClaimInput.WON$"
+    ):
+        node._transition(ClaimInput.WON)
+
+
+def test_the_events_say_when_and_which_address() -> None:
+    node = make_node()
+    node.start(0.0)
+    node.poll(0.25)
+    node.on_frame(0.5, *claim_from(0x80, HIGHER))
+    node.on_frame(1.0, *claim_from(0x80, LOWER))
+    node.start(2.0)
+    assert node.events() == [
+        NodeEvent(0.0, NodeEventKind.CLAIMING, 0x80),
+        NodeEvent(0.25, NodeEventKind.CLAIM_STANDS, 0x80),
+        NodeEvent(0.5, NodeEventKind.CONTENTION_WON, 0x80, HIGHER),
+        NodeEvent(1.0, NodeEventKind.ADDRESS_LOST, 0x80, LOWER),
+        NodeEvent(1.0, NodeEventKind.CLAIMING, 0x81),
+        NodeEvent(1.0, NodeEventKind.ADDRESS_CHANGED, 0x81),
+        NodeEvent(2.0, NodeEventKind.CLAIM_STANDS, 0x81),  # the node learns the time first
+        NodeEvent(2.0, NodeEventKind.CLAIMING, 0x80),
+        NodeEvent(2.0, NodeEventKind.ADDRESS_CHANGED, 0x80),
+    ]
+    _lose_to_cannot_claim().events()  # (drained: the claim's own)
+    quiet = claimed_node(name=SLOW, preferred=128, address_range=(128, 128))
+    quiet.on_frame(1.0, *claim_from(128, Name(identity_number=1)))
+    assert [e for e in quiet.events() if e.kind is NodeEventKind.CANNOT_CLAIM] == [
+        NodeEvent(1.0, NodeEventKind.CANNOT_CLAIM, None)
+    ]
+
+
+def test_the_counters_count_each_frame_once() -> None:
+    node = make_node()
+    node.start(0.0)  # claim 1
+    node.poll(0.25)  # DM1 1
+    node.on_frame(0.3, *claim_from(0x80, HIGHER))  # contention won 1, claim 2
+    node.on_frame(0.31, *claim_from(0x80, HIGHER))  # contention won 2, claim 3
+    node.on_frame(0.4, *request(0x21, 0x80, 0xFEEE))  # NACK 1
+    node.on_frame(0.4, *request(0x21, 0x80, 0xFEEE))  # NACK 2
+    node.on_frame(0.5, *request(0x21, 0x80, Pgn.SOFTWARE_ID))  # answered 1, BAM 1
+    for i in range(1, 20):
+        node.poll(0.5 + i * 0.05)  # its 3 packets; the periodic DM1 at 1.25: DM1 2
+    node.on_frame(1.5, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))  # answered 2, BAM 2
+    node.on_frame(1.6, *claim_from(0x80, LOWER))  # lost 1, claim 4 (0x81)
+    node.on_frame(1.7, *claim_from(0x81, Name(identity_number=6)))  # lost 2, claim 5 (0x82)
+    assert node.counters() == {
+        "claims_sent": 5,
+        "cannot_claim_sent": 0,
+        "contentions_won": 2,
+        "addresses_lost": 2,
+        "requests_answered": 2,
+        "nacks_sent": 2,
+        "dm1_sent": 2,
+        "bam_sessions": 2,
+        "transfers_dropped": 0,
+        "events_dropped": 0,
+    }
+    quiet = _lose_to_cannot_claim()  # Cannot Claim 1
+    quiet.on_frame(5.0, *request(0x21, 0xFF, Pgn.ADDRESS_CLAIMED))  # answered 1
+    quiet.poll(5.2)  # Cannot Claim 2
+    quiet.on_frame(6.0, *request(0x21, 0xFF, Pgn.ADDRESS_CLAIMED))  # answered 2
+    quiet.poll(6.2)  # Cannot Claim 3
+    counts = quiet.counters()
+    assert (counts["cannot_claim_sent"], counts["requests_answered"]) == (3, 2)
+
+
+def test_undrained_events_beyond_the_cap_are_counted_exactly() -> None:
+    from can_gateway.core.j1939 import MAX_EVENTS
+
+    node = make_node()
+    node.start(0.0)  # 1 event
+    for i in range(MAX_EVENTS + 49):  # one event each, all before the claim stands
+        node.on_frame(0.0005 * (i + 1), *claim_from(0x80, HIGHER))
+    assert len(node.events()) == MAX_EVENTS
+    assert node.counters()["events_dropped"] == 50
+
+
+def test_a_request_padded_to_eight_bytes_is_read_from_its_first_three() -> None:
+    node = claimed_node(version="1.0")
+    data = Pgn.SOFTWARE_ID.to_bytes(3, "little") + b"\xff" * 5
+    assert node.on_frame(1.0, make_id(Pgn.REQUEST, 0x21, 0x80), data) == [
+        TxFrame(0x18FEDA80, b"\x011.0*\xff\xff\xff")
+    ]
+
+
+def test_address_253_is_a_node_like_any_other() -> None:
+    node = claimed_node(version="1.0")
+    assert node.on_frame(1.0, *request(253, 0x80, Pgn.SOFTWARE_ID)) != []  # answered
+    assert node.on_frame(1.0, *request(253, 0x80, 0xFEEE))[0].data[4] == 253  # NACK to it
+    # its claim is seen: with 253 taken, losing 252 leaves no address
+    edge = claimed_node(preferred=252, address_range=(252, 253))
+    edge.on_frame(1.0, *claim_from(253, HIGHER))
+    assert edge.on_frame(1.1, *claim_from(252, LOWER)) == [
+        TxFrame(CANNOT_CLAIM_ID, OURS.to_bytes())
+    ]
+
+
+def test_a_software_id_of_nine_bytes_goes_out_as_bam() -> None:
+    node = claimed_node(version="1234567")  # 1 + 7 + 1 bytes
+    assert node.on_frame(1.0, *request(0x21, 0x80, Pgn.SOFTWARE_ID)) == [
+        TxFrame(TP_CM_80, bytes((32, 9, 0, 2, 0xFF, 0xDA, 0xFE, 0x00)))
+    ]
+
+
+def test_the_move_starts_after_the_lost_address_or_at_the_range_start() -> None:
+    node = claimed_node(preferred=130, address_range=(128, 131))
+    node.on_frame(1.0, *claim_from(130, LOWER))
+    assert node.address == 131  # the next after the lost one, though 128 and 129 are free
+    outside = claimed_node(preferred=0x20, address_range=(128, 131))
+    outside.on_frame(1.0, *claim_from(0x20, LOWER))
+    assert outside.address == 128  # lost outside the range: its first address
+
+
+def test_an_address_the_winner_left_is_free_again() -> None:
+    node = claimed_node(preferred=128, address_range=(128, 129))
+    node.on_frame(1.0, *claim_from(128, LOWER))  # we move to 129
+    node.poll(1.25)
+    node.on_frame(2.0, *claim_from(0x90, LOWER))  # the winner moved on: 128 is free
+    out = node.on_frame(3.0, *claim_from(129, Name(identity_number=3)))
+    assert out == [TxFrame(0x18EEFF80, OURS.to_bytes())]
+    assert node.address == 128
+
+
+def test_a_request_before_start_is_not_answered_or_counted() -> None:
+    node = make_node()
+    assert node.on_frame(0.0, *request(0x21, 0xFF, Pgn.ADDRESS_CLAIMED)) == []
+    assert node.counters()["requests_answered"] == 0
+    node.start(1.0)
+    assert all(parse_id(f.can_id).source != NULL_ADDRESS for f in node.poll(1.2))
+
+
+def test_a_second_request_does_not_push_a_pending_cannot_claim_back() -> None:
+    node = _lose_to_cannot_claim()
+    node.on_frame(5.0, *request(0x21, 0xFF, Pgn.ADDRESS_CLAIMED))
+    node.on_frame(5.1, *request(0x22, 0xFF, Pgn.ADDRESS_CLAIMED))
+    assert node.poll(5.1529) == []  # the delay is 153 ms (not 152.8)
+    assert node.poll(5.153) == [TxFrame(CANNOT_CLAIM_ID, SLOW.to_bytes())]
+    assert node.counters()["requests_answered"] == 1
+
+
+# Every deadline is met within TIME_TOLERANCE_S (1 ns): a poll that far before it counts.
+
+
+def test_the_claim_stands_within_a_nanosecond_of_250_ms() -> None:
+    node = make_node()
+    node.start(0.0)
+    node.poll(0.25 - 1e-9)
+    assert node.may_send_commands
+
+
+def test_the_periodic_dm1_and_bam_packets_are_due_within_a_nanosecond() -> None:
+    node = claimed_node()  # first DM1 at 0.25
+    assert _dm1_frames(node.poll(0.25 + 1.0 - 1e-9)) != []
+    node.on_frame(2.0, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))
+    assert node.poll(2.0 + 0.05 - 1e-9) == [TxFrame(TP_DT_80, b"\x01" + b"\x01can-ga")]
+
+
+def test_the_next_bam_session_opens_within_a_nanosecond_of_the_gap() -> None:
+    node = claimed_node(ecu=EcuIdentification("P-1", "S-2", "cab", "gateway", "ACME"))
+    node.poll(2.0)  # the periodic DM1: the next one is due at 3.0
+    node.on_frame(2.0, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))
+    node.on_frame(2.0, *request(0x21, 0xFF, Pgn.ECU_ID))  # queued
+    last = 2.0
+    for _ in range(3):  # the three packets, each on its due time
+        last = last + 0.05
+        assert [f.can_id for f in node.poll(last)] == [TP_DT_80]
+    out = node.poll(last + 0.05 - 1e-9)
+    assert [(f.can_id, f.data[5:8]) for f in out] == [(TP_CM_80, bytes((0xC5, 0xFD, 0)))]
+
+
+def test_a_pending_cannot_claim_goes_out_within_a_nanosecond_of_its_delay() -> None:
+    node = _lose_to_cannot_claim()
+    node.on_frame(5.0, *request(0x21, 0xFF, Pgn.ADDRESS_CLAIMED))
+    assert node.poll(5.0 + 0.153 - 1e-9) == [TxFrame(CANNOT_CLAIM_ID, SLOW.to_bytes())]
+
+
+def test_a_dtc_may_change_the_dm1_again_a_second_after_its_last_within_a_nanosecond() -> None:
+    # claimed from t = -0.75, so that the change at 0.0 makes 1 s - 1 ns exact in floats
+    node = make_node()
+    node.start(-1.0)
+    node.poll(-0.75)
+    assert node.set_faults(0.0, frozenset({FaultCode.BUS_FAULT})) != []
+    assert node.set_faults(0.1, frozenset()) == []  # within the second: waits
+    assert 0.999999999 - 0.0 == 1.0 - 1e-9
+    assert node.set_faults(0.999999999, frozenset({FaultCode.BUS_FAULT})) != []
+    # and exactly a second on, with another DM1 between (the periodic is not due then)
+    other = claimed_node()
+    assert other.set_faults(0.5, frozenset({FaultCode.BUS_FAULT})) != []
+    assert other.set_faults(0.6, frozenset()) == []
+    assert other.set_faults(0.8, frozenset({FaultCode.BUS_FAULT, FaultCode.MODEL_FAULT})) != []
+    out = other.set_faults(1.5, frozenset({FaultCode.MODEL_FAULT}))
+    assert out != [] and out[0].can_id == DM1_80
+
+
+def test_set_faults_sends_dm1_only_on_a_change_even_when_the_claim_just_stood() -> None:
+    node = make_node()
+    node.start(0.0)
+    assert node.set_faults(0.1, frozenset({FaultCode.INPUT_TIMEOUT})) == []  # not claimed yet
+    assert node.set_faults(0.25, frozenset({FaultCode.INPUT_TIMEOUT})) == []  # no change
+    assert node.poll(0.25) == [TxFrame(DM1_80, bytes.fromhex("04ff00f0e901ffff"))]
+
+
+def test_a_single_frame_dm1_does_not_wait_for_a_bam_in_progress() -> None:
+    node = claimed_node()
+    node.on_frame(1.0, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))
+    node.poll(1.05)  # packet 1 of 3
+    assert node.set_faults(1.06, frozenset({FaultCode.INPUT_TIMEOUT})) == [
+        TxFrame(DM1_80, bytes.fromhex("04ff00f0e901ffff"))
+    ]
+
+
+def test_a_multi_packet_dm1_waits_for_the_session_and_its_period_counts_from_then() -> None:
+    node = claimed_node()  # periodic DM1 due at 1.25
+    node.on_frame(1.0, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))  # packets 1.05, 1.1, 1.15
+    node.poll(1.05)
+    assert node.set_faults(1.06, frozenset({FaultCode.INPUT_TIMEOUT, FaultCode.MODEL_FAULT})) == []
+    cms = []
+    for i in range(7, 250):
+        t = round(1.0 + i * 0.01, 3)
+        cms += [t for f in node.poll(t) if f.can_id == TP_CM_80 and f.data[5:8] == b"\xca\xfe\x00"]
+    assert cms == [1.2, 2.2, 3.2]  # 50 ms after the last packet, then once a second from it
+
+
+# A clock step back shifts every pending deadline with it (the time that passed counts as none).
+
+
+def test_a_clock_step_back_before_start_is_harmless() -> None:
+    node = make_node()
+    node.poll(1.0)
+    node.poll(0.5)
+    node.start(0.5)
+    node.poll(0.75)
+    assert node.may_send_commands
+
+
+def test_a_clock_step_back_during_a_bam_keeps_the_packet_spacing() -> None:
+    node = claimed_node()
+    node.on_frame(1.0, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))
+    assert [f.can_id for f in node.poll(1.05)] == [TP_DT_80]  # packet 1; packet 2 due 1.1
+    assert node.poll(0.55) == []  # 0.5 s back: packet 2 due at 0.6
+    assert node.poll(0.59) == []
+    assert [f.data[0] for f in node.poll(0.6)] == [2]
+    assert [f.data[0] for f in node.poll(0.65)] == [3]
+
+
+def test_a_clock_step_back_in_the_gap_after_a_bam_shifts_the_next_session() -> None:
+    node = claimed_node(ecu=EcuIdentification("P-1", "S-2", "cab", "gateway", "ACME"))
+    node.on_frame(1.0, *request(0x21, 0xFF, Pgn.SOFTWARE_ID))
+    node.on_frame(1.0, *request(0x21, 0xFF, Pgn.ECU_ID))  # queued
+    for t in (1.05, 1.1, 1.15):
+        node.poll(t)  # the last packet at 1.15: the next session from 1.2
+    assert node.poll(0.65) == []  # 0.5 s back: from 0.7
+    assert node.poll(0.69) == []
+    assert [(f.can_id, f.data[5:8]) for f in node.poll(0.7)] == [(TP_CM_80, b"\xc5\xfd\x00")]
+
+
+def test_a_clock_step_back_shifts_a_pending_cannot_claim() -> None:
+    node = _lose_to_cannot_claim()
+    node.on_frame(5.0, *request(0x21, 0xFF, Pgn.ADDRESS_CLAIMED))  # due 5.153
+    assert node.poll(4.0) == []  # 1 s back: due 4.153
+    assert node.poll(4.15) == []
+    assert node.poll(4.153) == [TxFrame(CANNOT_CLAIM_ID, SLOW.to_bytes())]
+
+
+def test_a_clock_step_back_shifts_the_dm1_change_limit() -> None:
+    node = claimed_node()
+    assert node.set_faults(0.5, frozenset({FaultCode.BUS_FAULT})) != []
+    node.poll(0.3)  # 0.2 s back: that change was at 0.3
+    assert node.set_faults(0.35, frozenset()) == []
+    assert node.set_faults(1.0, frozenset({FaultCode.BUS_FAULT})) == []  # 0.7 s after it
+    assert node.set_faults(1.31, frozenset()) != []  # over a second after it
+
+
+def test_a_clock_step_back_after_a_move_shifts_the_new_claims_wait() -> None:
+    node = claimed_node()
+    node.on_frame(1.0, *claim_from(0x80, LOWER))  # claiming 0x81 from 1.0
+    node.poll(0.8)  # 0.2 s back: from 0.8
+    node.poll(1.04)
+    assert not node.may_send_commands
+    node.poll(1.05)
+    assert node.may_send_commands and node.address == 0x81
