@@ -403,3 +403,31 @@ def test_the_phase_belief_folds_both_travels_into_travel() -> None:
 def test_a_configuration_value_that_is_not_a_number_is_refused(value) -> None:
     with pytest.raises(ValueError, match="min_confidence must be"):
         SupervisorConfig(min_confidence=value)  # type: ignore[arg-type]
+
+
+def test_a_top_belief_of_exactly_min_confidence_takes_the_detour() -> None:
+    """Searching after loading, the evidence turns to unloading (not allowed after loading):
+    when the unloading belief is exactly min_confidence the supervisor holds the allowed way
+    there (travel, flagged), as for any belief at or above it; a hair below, it searches on."""
+    import math
+
+    loading = [[0.05, 0.9, 0.05]] * 40
+    unclear = [[0.15, 0.45, 0.4]] * 70  # over hold_low_confidence_s: searching, loading last
+    unloading = [[0.02, 0.02, 0.96]]
+    samples = loading + unclear + unloading
+
+    def run(min_confidence: float) -> tuple[PhaseSupervisor, list[SupervisedPhase]]:
+        sup = PhaseSupervisor(SupervisorConfig(lag_samples=0, min_confidence=min_confidence))
+        out = [sup.step(round(k * SAMPLE_PERIOD_S, 6), p, True) for k, p in enumerate(samples)]
+        return sup, out
+
+    sup, out = run(0.5)
+    top = sup.belief[3]  # the unloading belief after the switch
+    assert out[-2].phase is Phase.UNKNOWN and sup.last_known_phase is Phase.TRAVEL
+    assert top > 0.5 and sup.belief[0] + sup.belief[2] < 0.5 and sup.belief[1] < 0.5
+
+    _, at = run(top)
+    assert at[-2].phase is Phase.UNKNOWN and at[-2].fault is FaultCode.LOW_CONFIDENCE
+    assert (at[-1].phase, at[-1].fault) == (Phase.TRAVEL, FaultCode.LOW_CONFIDENCE)
+    _, above = run(math.nextafter(top, 1.0))
+    assert (above[-1].phase, above[-1].fault) == (Phase.UNKNOWN, FaultCode.LOW_CONFIDENCE)
