@@ -12,6 +12,10 @@ Targets (the parsers as they are imported today):
 - `mapping`: load_settings on an integrator's TOML with a [mapping] section, then
   mapping.MappedCodec on its DBC -> ConfigError, MappingError
 - `sidecar`: model.load_model_bundle (the model's .onnx.json) -> ModelError
+- `sidecar_values`: the same, on the shipped sidecar with up to four of its JSON values
+  replaced by values of other types (null, bools, numbers, NaN, text, lists, objects) or
+  removed, as the input's bytes pick them (3 bytes an edit: which value, what instead):
+  the checks after the JSON syntax, which byte edits mostly do not reach -> ModelError
 
 Engine: atheris (libFuzzer, coverage-guided over the can_gateway modules it imports),
 one child process per target, `-runs=N`, seeded with the committed files of that kind
@@ -28,8 +32,10 @@ with hypothesis (database under pytest's tmp dir) on a small count in the unit s
 from __future__ import annotations
 
 import argparse
+import copy
 import io
 import json
+import math
 import os
 import random
 import subprocess
@@ -42,7 +48,15 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-TARGETS = ("candump_lines", "candump_arrays", "labels", "settings", "mapping", "sidecar")
+TARGETS = (
+    "candump_lines",
+    "candump_arrays",
+    "labels",
+    "settings",
+    "mapping",
+    "sidecar",
+    "sidecar_values",
+)
 SIDECAR_MODEL = "dnn_w25"
 
 DICTIONARIES: dict[str, list[bytes]] = {
@@ -66,7 +80,12 @@ DICT_OF = {
     "settings": "toml",
     "mapping": "toml",
     "sidecar": "json",
+    "sidecar_values": "json",
 }
+# What sidecar_values puts in place of a value (one more choice: remove the key or item).
+SIDECAR_VALUES: list[Any] = [None, True, False, 0, 1, -1, 0.02, 0.5, 1e308, math.nan]
+SIDECAR_VALUES += [math.inf, -math.inf, "", "x", "0.02", "NaN", [], [0], [1.0] * 5, ["a"]]
+SIDECAR_VALUES += [{}, {"a": 1}, {"signals": []}, 25, 2**63]
 
 
 def seeds(target: str) -> list[bytes]:
@@ -92,7 +111,21 @@ def seeds(target: str) -> list[bytes]:
         return [(ex / "gateway.toml").read_bytes()]
     if target == "sidecar":
         return [(ROOT / "models" / f"{SIDECAR_MODEL}.onnx.json").read_bytes()]
+    if target == "sidecar_values":
+        return [b""]  # no edit: the shipped sidecar
     raise KeyError(target)
+
+
+def _json_paths(value: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Every key path into a JSON document (lists: their first 6 items)."""
+    out = [path] if path else []
+    if isinstance(value, dict):
+        for k, v in value.items():
+            out += _json_paths(v, (*path, k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value[:6]):
+            out += _json_paths(v, (*path, i))
+    return out
 
 
 class Checker:
@@ -118,6 +151,8 @@ class Checker:
         onnx.write_bytes((ROOT / "models" / f"{SIDECAR_MODEL}.onnx").read_bytes())
         self.onnx = onnx
         self.sidecar = scratch / f"{SIDECAR_MODEL}.onnx.json"
+        self.sidecar_doc = json.loads((ROOT / "models" / f"{SIDECAR_MODEL}.onnx.json").read_text())
+        self.sidecar_paths = _json_paths(self.sidecar_doc)
         self.parse_lines = parse_candump_lines
         self.read_arrays = read_candump_arrays
         self.read_frames = read_frames
@@ -132,6 +167,7 @@ class Checker:
             "settings": (ConfigError,),
             "mapping": (ConfigError, MappingError),
             "sidecar": (ModelError,),
+            "sidecar_values": (ModelError,),
         }
         self.counts: dict[str, int] = {}
 
@@ -198,6 +234,30 @@ class Checker:
     def _sidecar(self, data: bytes) -> None:
         self.sidecar.write_bytes(data)
         self.load_model(self.onnx)
+
+    def _sidecar_values(self, data: bytes) -> None:
+        self.sidecar.write_text(json.dumps(self.edited_sidecar(data)))
+        self.load_model(self.onnx)
+
+    def edited_sidecar(self, data: bytes) -> Any:
+        """The shipped sidecar with the edits `data` picks (3 bytes each, at most 4)."""
+        doc = copy.deepcopy(self.sidecar_doc)
+        for i in range(0, min(len(data), 12) - 2, 3):
+            path = self.sidecar_paths[
+                int.from_bytes(data[i : i + 2], "little") % len(self.sidecar_paths)
+            ]
+            choice = data[i + 2] % (len(SIDECAR_VALUES) + 1)
+            parent = doc
+            try:
+                for key in path[:-1]:
+                    parent = parent[key]
+                if choice == len(SIDECAR_VALUES):
+                    del parent[path[-1]]
+                else:
+                    parent[path[-1]] = copy.deepcopy(SIDECAR_VALUES[choice])
+            except (KeyError, IndexError, TypeError):
+                continue  # an earlier edit took that path away
+        return doc
 
 
 def mutate(rng: random.Random, data: bytes, pool: list[bytes], tokens: list[bytes]) -> bytes:
