@@ -231,7 +231,7 @@ def load_model_bundle(path: str | Path) -> ModelBundle:
         )
     try:
         spec = FeatureSpec.from_dict(sidecar["features"])
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:  # int(inf): OverflowError
         raise ModelError(
             f"model sidecar {sidecar_path} has invalid feature settings: {exc}"
         ) from None

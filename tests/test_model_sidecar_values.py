@@ -62,3 +62,17 @@ def test_an_outputs_section_that_is_not_an_object_is_refused(
 
 def test_the_good_sidecar_still_loads(model_path: Path) -> None:
     assert load_model_bundle(model_path).sidecar["inputs"]["sample_period_s"] == 0.02
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("window", float("inf")), ("lookahead", float("inf")), ("window", float("-inf"))],
+)
+def test_an_infinite_window_or_lookahead_is_refused(
+    model_path: Path, key: str, value: float
+) -> None:
+    # int(inf) raises OverflowError, which is no ValueError (found by the sidecar_values target)
+    _with(model_path, "features", key, value)
+    with pytest.raises(ModelError, match="invalid feature settings") as info:
+        load_model_bundle(model_path)
+    assert "\n" not in str(info.value)
