@@ -45,6 +45,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from json_report import finish_report  # tools/, first on the path of a script
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -421,10 +423,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{res['seconds_cpu']} s CPU, verdicts {res['verdicts']}"
             + ("" if ok else f"\n  UNCAUGHT (input kept in {scratch}):\n{res['error']}")
         )
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"targets": results}, indent=2) + "\n")
-    return 1 if failed else 0
+    return finish_report(args.json, "targets", results, failed)
 
 
 if __name__ == "__main__":

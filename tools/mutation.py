@@ -50,6 +50,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from json_report import finish_report  # tools/, first on the path of a script
+
 ROOT = Path(__file__).resolve().parents[1]
 EQUIVALENT_FILE = ROOT / "tests" / "mutation_equivalent.toml"
 COPY = ("can_gateway", "tests", "dbc", "models", "examples", "pyproject.toml", "setup.py")
@@ -402,10 +404,7 @@ def main(argv: list[str] | None = None) -> int:
                 failed = True
         elif res["survivors"] or res["score"] < args.fail_under:
             failed = True
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"modules": results}, indent=2) + "\n")
-    return 1 if failed else 0
+    return finish_report(args.json, "modules", results, failed)
 
 
 if __name__ == "__main__":
