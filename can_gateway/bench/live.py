@@ -92,15 +92,24 @@ class BackgroundTraffic:
 
 
 def _thread_cpu_s(native_ids: list[int]) -> float:
+    """CPU seconds of these threads: schedstat's nanoseconds on the CPU where the kernel
+    has them, else stat's utime + stime in clock ticks (10 ms: a short run of a thread
+    that is mostly asleep reads 0 there)."""
     ticks = os.sysconf("SC_CLK_TCK")
-    total = 0
+    total = 0.0
     for tid in native_ids:
+        task = Path(f"/proc/self/task/{tid}")
         try:
-            fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += int((task / "schedstat").read_text().split()[0]) / 1e9
+            continue
+        except (OSError, ValueError, IndexError):
+            pass
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        total += int(fields[11]) + int(fields[12])  # utime, stime
-    return total / ticks
+        total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+    return total
 
 
 @dataclass
