@@ -431,3 +431,18 @@ def test_a_top_belief_of_exactly_min_confidence_takes_the_detour() -> None:
     assert (at[-1].phase, at[-1].fault) == (Phase.TRAVEL, FaultCode.LOW_CONFIDENCE)
     _, above = run(math.nextafter(top, 1.0))
     assert (above[-1].phase, above[-1].fault) == (Phase.UNKNOWN, FaultCode.LOW_CONFIDENCE)
+
+
+@pytest.mark.parametrize("belief", [(2.0, 2.0, 2.0, 2.0), (0.5, 1e-3, 3.0, 0.25)])
+def test_a_sample_without_evidence_leaves_a_belief_that_sums_to_one(belief) -> None:
+    """The blind step normalises whatever belief it is given (here one that was not):
+    predicted through the table, then scaled to a total of 1, each state in proportion."""
+    sup = PhaseSupervisor(SupervisorConfig(lag_samples=0))
+    sup.step(0.0, [0.9, 0.05, 0.05], True)  # out of STARTING: blind steps now predict
+    sup.belief = belief
+    a = sup.config.transition_matrix()
+    predicted = [sum(belief[i] * a[i][j] for i in range(4)) for j in range(4)]
+    sup.step(0.02, None, False, FaultCode.INPUT_TIMEOUT)
+    assert sum(sup.belief) == pytest.approx(1.0, abs=1e-12)
+    total = sum(predicted)
+    assert sup.belief == pytest.approx([p / total for p in predicted], rel=1e-12)
