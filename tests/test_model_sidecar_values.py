@@ -76,3 +76,24 @@ def test_an_infinite_window_or_lookahead_is_refused(
     with pytest.raises(ModelError, match="invalid feature settings") as info:
         load_model_bundle(model_path)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("window", 25.7), ("window", "25"), ("window", True), ("lookahead", 0.5), ("lookahead", None)],
+)
+def test_a_count_that_is_not_a_whole_number_is_refused(
+    model_path: Path, key: str, value: Any
+) -> None:
+    """A window of 25.7 was cut to 25 (and "25" read as 25): the model would have run on
+    windows it was not trained on, or on a sidecar nobody checked."""
+    _with(model_path, "features", key, value)
+    with pytest.raises(ModelError, match=f"invalid feature settings: {key} must be a whole"):
+        load_model_bundle(model_path)
+
+
+def test_a_whole_number_written_as_a_float_still_loads(model_path: Path) -> None:
+    sc = sidecar_path_for(model_path)
+    window = json.loads(sc.read_text())["features"]["window"]
+    _with(model_path, "features", "window", float(window))
+    assert load_model_bundle(model_path).spec.window == window

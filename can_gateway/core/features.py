@@ -12,6 +12,7 @@ compute the same numbers; a test holds them to it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -134,12 +135,22 @@ class FeatureSpec:
         n = d["normaliser"]
         return cls(
             normaliser=Normaliser(tuple(map(float, n["mean"])), tuple(map(float, n["std"]))),
-            window=int(d["window"]),
+            window=_whole(d["window"], "window"),
             filter_tau_s=float(d["filter_tau_s"]),
-            lookahead=int(d.get("lookahead", 0)),
+            lookahead=_whole(d.get("lookahead", 0), "lookahead"),
             sample_period_s=float(d.get("sample_period_s", SAMPLE_PERIOD_S)),
             signals=tuple(d["signals"]),
         )
+
+
+def _whole(value: object, name: str) -> int:
+    """A count from a sidecar: an integer, or a float with no fraction (JSON may write 25.0);
+    ValueError for anything else, so a window of 25.7 is refused rather than cut to 25."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{name} must be a whole number, not {value!r}")
+    if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+        raise ValueError(f"{name} must be a whole number, not {value!r}")
+    return int(value)
 
 
 def filtered_inputs(
