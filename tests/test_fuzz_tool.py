@@ -51,3 +51,20 @@ def test_the_stale_input_oracle_reports_regeneration_it_would_not_allow(model_di
     assert f.regen_ticks > 0
     assert f.violations == f.regen_ticks
     assert all("regeneration from stale inputs" in r for r in f.reports)
+
+
+def test_with_j1939_frames_the_claim_is_contested_and_every_invariant_holds(
+    model_dir: Path,
+) -> None:
+    """--j1939: other nodes claim our address (NAMEs above and below ours), ask and send
+    transport frames; the node loses its address and moves, and the claim checks still find
+    nothing."""
+    f = fuzz.Fuzzer(31)
+    f.weights[f.kinds.index("j1939")] = 10
+    f.model_path = make_tiny_model(model_dir)
+    f.attach_pipeline(build_pipeline(Settings(), f.model_path))
+    f.run(30_000, False)
+    assert (f.crashes, f.pipeline_crashes, f.violations, f.mismatches) == (0, 0, 0, 0), f.reports
+    events = f.pipeline.counters.network_events
+    assert events.get("address_lost", 0) >= 1 and events.get("address_changed", 0) >= 1, events
+    assert f.held_ticks > 13  # a move holds the commands again for 250 ms

@@ -91,7 +91,14 @@ KINDS = {
     "other_id": 6,
     "flags": 5,
     "random": 9,
+    # J1939 network management (--j1939 W gives it weight W; 0 by default): Address Claimed
+    # from other nodes (our address among theirs, NAMEs above and below ours), Cannot
+    # Claim, Requests to us and to all, transport / acknowledgment frames with any payload.
+    # A lost address stays lost (FaultCode 8, no RegenEnable) until a restart, so the runs
+    # that check regeneration leave it out.
+    "j1939": 0,
 }
+OUR_ADDRESS = 0x80  # the settings' preferred address ([j1939] address)
 MAX_REPORTS = 5
 INPUT_FAULTS = {"input_timeout", "input_invalid", "starting"}
 # no RegenEnable and no override with these (the phase is unknown with the first three)
@@ -232,6 +239,8 @@ class Fuzzer:
             can_id = rng.getrandbits(29 if extended else 11)
             flags["is_extended"] = extended
             return can_id, rng.randbytes(rng.randint(0, 8)), flags
+        if kind == "j1939":
+            return (*self._network_frame(), flags)
         if kind == "replay" and self.history:
             can_id, data = rng.choice(self.history)
             return can_id, data, flags
@@ -267,6 +276,23 @@ class Fuzzer:
             which = rng.choice(("is_remote", "is_error", "is_extended"))
             flags[which] = not flags[which]
         return can_id, bytes(frame), flags
+
+    def _network_frame(self) -> tuple[int, bytes]:
+        rng = self.rng
+        choice = rng.randrange(5)
+        address = rng.choice((OUR_ADDRESS, OUR_ADDRESS, OUR_ADDRESS + 1, rng.getrandbits(8)))
+        if choice <= 1:  # Address Claimed (PGN 60928, to all)
+            return 0x18EEFF00 | address, rng.getrandbits(64).to_bytes(8, "little")
+        if choice == 2:  # Cannot Claim Address (from the null address)
+            return 0x18EEFFFE, rng.getrandbits(64).to_bytes(8, "little")
+        if choice == 3:  # Request (PGN 59904) to us or to all, for a PGN we answer or not
+            to = rng.choice((0xFF, OUR_ADDRESS, address))
+            pgn = rng.choice((0xEE00, 0xFEDA, 0xFDC5, 0xFECA, 0xFECB, rng.getrandbits(18)))
+            data = pgn.to_bytes(3, "little") + (b"\xff" * 5 if rng.getrandbits(1) else b"")
+            return 0x18EA0000 | to << 8 | rng.getrandbits(8), data
+        pgn = rng.choice((0xEC00, 0xEB00, 0xE800))  # TP.CM, TP.DT, Acknowledgment
+        to = rng.choice((0xFF, OUR_ADDRESS, address))
+        return 0x18000000 | pgn << 8 | to << 8 | rng.getrandbits(8), rng.randbytes(8)
 
     # -- model outputs --------------------------------------------------------
 
@@ -575,9 +601,17 @@ def main(argv: list[str] | None = None) -> int:
         help="with --pipeline: every K-th stretch of --log-frames frames replayed by both engines",
     )
     parser.add_argument("--log-frames", type=int, default=20_000)
+    parser.add_argument(
+        "--j1939",
+        type=int,
+        default=0,
+        metavar="W",
+        help="weight of J1939 network-management frames in the mix (the others sum to 100)",
+    )
     args = parser.parse_args(argv)
 
     fuzzer = Fuzzer(args.seed)
+    fuzzer.weights[fuzzer.kinds.index("j1939")] = args.j1939
     tmp = None
     if args.pipeline:
         import tempfile
@@ -634,6 +668,8 @@ def main(argv: list[str] | None = None) -> int:
             f"TSC1 override on {fuzzer.override_ticks:,}, {fuzzer.engine_commands:,} TSC1 frames, "
             f"{fuzzer.held_ticks:,} ticks held (J1939 claim)"
         )
+        node = ", ".join(f"{k} {v:,}" for k, v in sorted(pc.network_events.items()))
+        print(f"j1939: {pc.network_in:,} frames to the node, {pc.network_out:,} sent; {node}")
         # every frame accepted, rejected or (J1939 network management) handed to the node
         if pc.frames_in != fuzzer.pipeline_frames - fuzzer.pipeline_crashes or (
             pc.frames_accepted + rejected + pc.network_in != pc.frames_in
