@@ -651,12 +651,20 @@ class Pipeline:
             if scored is not None and prepared.window_row is not None:
                 prepared = prepared._replace(window_row=0)
             return self._decide_batch_kernel((prepared,), scored)[0]
+        fault, inputs_ok, supervised = self._supervise(prepared, probabilities)
+        return self._act(prepared, fault, inputs_ok, supervised)
+
+    def _supervise(
+        self, prepared: PreparedTick, probabilities: np.ndarray | list[float] | None
+    ) -> tuple[FaultCode | None, bool, SupervisedPhase]:
+        """The model's outcome and PhaseSupervisor's step for one tick: (fault before the
+        supervisor, inputs fit to decide on, the supervised phase)."""
         fault, inputs_ok = self._model_outcome(prepared, probabilities is not None)
         if prepared.window_row is not None and probabilities is None:
             probabilities = self._nan_probabilities  # the supervisor's model-fault path
         input_fault = fault if fault is not None else FaultCode.INPUT_INVALID
         supervised = self.supervisor.step(prepared.sample_t, probabilities, inputs_ok, input_fault)
-        return self._act(prepared, fault, inputs_ok, supervised)
+        return fault, inputs_ok, supervised
 
     def decide_batch(
         self, pending: Sequence[PreparedTick], scored: np.ndarray | None
@@ -667,20 +675,17 @@ class Pipeline:
         if self._supervisor_kernel is not None:
             return self._decide_batch_kernel(pending, scored)
         rows = scored.tolist() if scored is not None else None  # Python floats, once per batch
-        step = self.supervisor.step
         faults: list[FaultCode | None] = []
         fit: list[bool] = []
         supervised: list[SupervisedPhase] = []
         for p in pending:
             row = p.window_row
-            probabilities = rows[row] if rows is not None and row is not None else None
-            fault, inputs_ok = self._model_outcome(p, probabilities is not None)
-            if row is not None and probabilities is None:
-                probabilities = self._nan_probabilities  # the supervisor's model-fault path
-            input_fault = fault if fault is not None else FaultCode.INPUT_INVALID
-            supervised.append(step(p.sample_t, probabilities, inputs_ok, input_fault))
+            fault, inputs_ok, s = self._supervise(
+                p, rows[row] if rows is not None and row is not None else None
+            )
             faults.append(fault)
             fit.append(inputs_ok)
+            supervised.append(s)
         return self._act_batch(pending, faults, fit, supervised)
 
     def use_supervisor_kernel(self, kernel: SuperviseKernel) -> None:
@@ -688,8 +693,7 @@ class Pipeline:
         batch; `kernel` is core.supervisor_kernel.supervise or its compiled form), the
         supervisor's configuration as it is. Before the first tick: the kernel's state is
         then the supervisor's, and decide() goes through it too."""
-        if self.counters.ticks:
-            raise RuntimeError("use_supervisor_kernel: the pipeline has already ticked")
+        self._before_the_first_tick("use_supervisor_kernel")
         self._supervisor_kernel = SupervisorKernel(self.supervisor.config, kernel)
 
     def use_strategy_kernel(self, kernel: StrategyKernelFunction) -> bool:
@@ -697,16 +701,14 @@ class Pipeline:
         form), one call a batch, when the strategy is one the kernel restates (a
         RegenStrategy with its own estimate); False, and nothing changed, when it is not.
         Before the first tick, as use_supervisor_kernel."""
-        if self.counters.ticks:
-            raise RuntimeError("use_strategy_kernel: the pipeline has already ticked")
+        self._before_the_first_tick("use_strategy_kernel")
         self._strategy_kernel = StrategyKernel.for_strategy(self.strategy, kernel)
         return self._strategy_kernel is not None
 
     def use_engine_request_kernel(self, kernel: EngineRequestKernelFunction) -> None:
         """TSC1's request as an array kernel (core.strategy_kernel.engine_request or its
         compiled form), one call a batch; nothing when TSC1 is off. Before the first tick."""
-        if self.counters.ticks:
-            raise RuntimeError("use_engine_request_kernel: the pipeline has already ticked")
+        self._before_the_first_tick("use_engine_request_kernel")
         if self.engine_request is not None:
             self._engine_kernel = EngineRequestKernel(self.engine_request, kernel)
 
@@ -714,15 +716,19 @@ class Pipeline:
         """Keep the energy account with an array kernel (core.energy_kernel.account or its
         compiled form), one call a batch; before the first tick, as use_supervisor_kernel.
         `regen_account` keeps its public figures."""
-        if self.counters.ticks:
-            raise RuntimeError("use_account_kernel: the pipeline has already ticked")
+        self._before_the_first_tick("use_account_kernel")
         self._account_kernel = AccountKernel(self.regen_account, kernel)
+
+    def _before_the_first_tick(self, what: str) -> None:
+        """A kernel's state starts where the object's does: only before the first tick."""
+        if self.counters.ticks:
+            raise RuntimeError(f"{what}: the pipeline has already ticked")
 
     def _decide_batch_kernel(
         self, pending: Sequence[PreparedTick], scored: np.ndarray | None
     ) -> list[TickResult]:
         """decide_batch with the supervisor kernel: the model's outcomes of every tick, the
-        supervisor over all of them in one call, then _act tick by tick."""
+        supervisor over all of them in one call, then the later stages (_act_batch)."""
         kernel = self._supervisor_kernel
         assert kernel is not None
         n = len(pending)
