@@ -27,6 +27,13 @@ def kernels(interpreted: object, compiled: str) -> list[tuple[str, object]]:
     return found
 
 
+def runs_cut_at(n: int, cuts: list[int]) -> list[tuple[int, int]]:
+    """(start, end) of the runs that `n` samples make, cut at each of `cuts` below n: a
+    kernel called run by run must carry its state from one call to the next."""
+    bounds = sorted({0, n, *(c for c in cuts if c < n)})
+    return list(zip(bounds, bounds[1:], strict=False))
+
+
 def golden_results(
     log: str,
     batch: int,

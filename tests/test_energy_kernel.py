@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from kernel_fixtures import golden_results, kernels
+from kernel_fixtures import golden_results, kernels, runs_cut_at
 
 from can_gateway.core.energy import RegenAccount, ShaftParams
 from can_gateway.core.energy_kernel import AccountKernel, account
@@ -87,9 +87,8 @@ def test_the_kernel_accounts_as_the_specification(name, kernel, stream, cuts, sh
     target = RegenAccount(shaft=shaft)
     state = AccountKernel(target, kernel=kernel)
     arrays = _arrays(stream)
-    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
     got: list[tuple[float, float]] = []
-    for lo, hi in zip(bounds, bounds[1:], strict=False):
+    for lo, hi in runs_cut_at(len(stream), cuts):
         cycles, totals = state.run(*(a[lo:hi] for a in arrays))
         got += list(zip(cycles, totals, strict=True))
     assert got == expected

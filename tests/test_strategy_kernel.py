@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from kernel_fixtures import golden_results, kernels
+from kernel_fixtures import golden_results, kernels, runs_cut_at
 
 from can_gateway.config import Settings
 from can_gateway.core.contracts import FaultCode
@@ -99,9 +99,8 @@ def test_the_kernel_decides_as_the_strategy(name, kernel, config, stream, cuts) 
     state = StrategyKernel.for_strategy(RegenStrategy(config), kernel=kernel)
     assert state is not None
     arrays = _arrays(stream)
-    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
     got: list[tuple[bool, float]] = []
-    for lo, hi in zip(bounds, bounds[1:], strict=False):
+    for lo, hi in runs_cut_at(len(stream), cuts):
         enable, power = state.run(*(a[lo:hi] for a in arrays))
         got += list(zip(enable, power, strict=True))
     assert got == expected
@@ -213,9 +212,8 @@ def test_the_tsc1_kernel_requests_as_the_engine_speed_request(name, kernel, stre
     t = np.array([s[0] for s in stream])
     regen = np.array([s[1] for s in stream], dtype=np.bool_)
     power = np.array([s[2] for s in stream])
-    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
     got = []
-    for lo, hi in zip(bounds, bounds[1:], strict=False):
+    for lo, hi in runs_cut_at(len(stream), cuts):
         got += state.run(t[lo:hi], regen[lo:hi], power[lo:hi])
     assert got == expected
 

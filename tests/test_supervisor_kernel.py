@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from kernel_fixtures import golden_results, kernels
+from kernel_fixtures import golden_results, kernels, runs_cut_at
 
 from can_gateway.config import Settings
 from can_gateway.core.contracts import FaultCode
@@ -125,9 +125,8 @@ def test_the_kernel_decides_as_the_specification(name, kernel, config, stream, c
     expected = [spec.step(t, probs, valid, fault) for t, probs, valid, fault in stream]
     state = SupervisorKernel(config, kernel=kernel)
     t, given_, probs, valid, fault = _arrays(stream)
-    bounds = sorted({0, len(stream), *(c for c in cuts if c < len(stream))})
     got = []
-    for lo, hi in zip(bounds, bounds[1:], strict=False):  # the state carries across calls
+    for lo, hi in runs_cut_at(len(stream), cuts):  # the state carries across calls
         got += state.run(t[lo:hi], given_[lo:hi], probs[lo:hi], valid[lo:hi], fault[lo:hi])
     assert _same(got, expected), (got, expected)
 
