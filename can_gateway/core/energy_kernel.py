@@ -21,7 +21,7 @@ from typing import Final
 
 import numpy as np
 
-from can_gateway.core.energy import GRAVITY_MPS2, RAD_PER_RPM, RegenAccount
+from can_gateway.core.energy import GRAVITY_MPS2, RAD_PER_RPM, RegenAccount, ShaftParams
 from can_gateway.core.signals import Phase
 
 LOADING: Final = int(Phase.LOADING)
@@ -30,27 +30,43 @@ NO_PHASE: Final = -1  # the state's "no phase yet"
 # state slots
 S_CYCLE_J, S_TOTAL_J, S_LAST_T, S_LAST_SPEED, S_LAST_PHASE, S_OMEGA = 0, 1, 2, 3, 4, 5
 N_STATE: Final = 6
-# params slots
+# params slots (the account's own)
+P_MASS, P_FRICTION, P_CHAIN, P_MAX_GAP = range(4)
+N_PARAMS: Final = 4
+# A ShaftParams as the kernels take it (this account and strategy_kernel.engine_request):
+# `pack_shaft` is the one place that lays it out.
 (
-    P_MASS,
-    P_FRICTION,
-    P_CHAIN,
-    P_MAX_GAP,
-    P_INERTIA,
-    P_W_WORK,
-    P_W_MAX,
-    P_AUX,
-    P_FMEP0,
-    P_FMEP_K,
-    P_DISPLACEMENT,
-    P_TAU,
-    P_WORK_RPM,
-) = range(13)
-N_PARAMS: Final = 13
+    SH_INERTIA,
+    SH_W_WORK,
+    SH_W_MAX,
+    SH_AUX,
+    SH_FMEP0,
+    SH_FMEP_K,
+    SH_DISPLACEMENT,
+    SH_TAU,
+    SH_WORK_RPM,
+) = range(9)
+N_SHAFT: Final = 9
+
+
+def pack_shaft(shaft: ShaftParams) -> np.ndarray:
+    """The shaft's parameters in the SH_* slots."""
+    packed = np.zeros(N_SHAFT)
+    packed[SH_INERTIA] = shaft.inertia_kgm2
+    packed[SH_W_WORK] = shaft.working_omega
+    packed[SH_W_MAX] = shaft.max_omega
+    packed[SH_AUX] = shaft.aux_power_w
+    packed[SH_FMEP0] = shaft.fmep_pa_at_working
+    packed[SH_FMEP_K] = shaft.fmep_pa_per_krpm
+    packed[SH_DISPLACEMENT] = shaft.displacement_m3
+    packed[SH_TAU] = shaft.time_constant_s
+    packed[SH_WORK_RPM] = shaft.working_speed_rpm
+    return packed
 
 
 def account(
     params: np.ndarray,
+    shaft: np.ndarray,
     state: np.ndarray,
     t_in: np.ndarray,
     phase_in: np.ndarray,
@@ -71,15 +87,15 @@ def account(
     friction = params[P_FRICTION]
     chain = params[P_CHAIN]
     max_gap = params[P_MAX_GAP]
-    j = params[P_INERTIA]
-    w_work = params[P_W_WORK]
-    w_max = params[P_W_MAX]
-    aux = params[P_AUX]
-    fmep0 = params[P_FMEP0]
-    fmep_k = params[P_FMEP_K]
-    displacement = params[P_DISPLACEMENT]
-    tau = params[P_TAU]
-    work_rpm = params[P_WORK_RPM]
+    j = shaft[SH_INERTIA]
+    w_work = shaft[SH_W_WORK]
+    w_max = shaft[SH_W_MAX]
+    aux = shaft[SH_AUX]
+    fmep0 = shaft[SH_FMEP0]
+    fmep_k = shaft[SH_FMEP_K]
+    displacement = shaft[SH_DISPLACEMENT]
+    tau = shaft[SH_TAU]
+    work_rpm = shaft[SH_WORK_RPM]
 
     cycle_j = state[S_CYCLE_J]
     total_j = state[S_TOTAL_J]
@@ -173,21 +189,11 @@ class AccountKernel:
     def __init__(self, target: RegenAccount, kernel: AccountKernelFunction = account) -> None:
         self.target = target
         self.kernel = kernel
-        shaft = target.shaft
         params = np.zeros(N_PARAMS)
         params[P_MASS] = target.mass_kg
         params[P_FRICTION] = target.friction
         params[P_CHAIN] = target.params.regen_chain_efficiency
         params[P_MAX_GAP] = target.max_gap_s
-        params[P_INERTIA] = shaft.inertia_kgm2
-        params[P_W_WORK] = shaft.working_omega
-        params[P_W_MAX] = shaft.max_omega
-        params[P_AUX] = shaft.aux_power_w
-        params[P_FMEP0] = shaft.fmep_pa_at_working
-        params[P_FMEP_K] = shaft.fmep_pa_per_krpm
-        params[P_DISPLACEMENT] = shaft.displacement_m3
-        params[P_TAU] = shaft.time_constant_s
-        params[P_WORK_RPM] = shaft.working_speed_rpm
         # braking_wheel_power_w refuses a bad friction at the first regenerating sample;
         # the kernel cannot raise: refuse it here, as early
         if not (target.friction >= 0.0 and math.isfinite(target.friction)):
@@ -195,6 +201,7 @@ class AccountKernel:
                 f"rolling friction must be a finite number >= 0, got {target.friction}"
             )
         self._params = params
+        self._shaft = pack_shaft(target.shaft)
         self._state = np.array([0.0, 0.0, math.nan, math.nan, float(NO_PHASE), math.nan])
 
     def run(
@@ -216,6 +223,7 @@ class AccountKernel:
         finished = np.empty(n)
         self.kernel(
             self._params,
+            self._shaft,
             self._state,
             t,
             phase,

@@ -26,6 +26,17 @@ from typing import Final
 import numpy as np
 
 from can_gateway.core.energy import GRAVITY_MPS2, RAD_PER_RPM, TYPICAL_FRICTION
+from can_gateway.core.energy_kernel import (
+    SH_AUX,
+    SH_DISPLACEMENT,
+    SH_FMEP0,
+    SH_FMEP_K,
+    SH_INERTIA,
+    SH_W_MAX,
+    SH_W_WORK,
+    SH_WORK_RPM,
+    pack_shaft,
+)
 from can_gateway.core.signals import Direction, Phase
 from can_gateway.core.strategy import (
     KMH_PER_MPS,
@@ -275,14 +286,9 @@ class StrategyKernel:
 
 
 # ---------------------------------------------------------------- TSC1 (EngineSpeedRequest)
-# params slots
-E_MAX_STEP, E_W_WORK, E_W_MAX, E_INERTIA, E_AUX, E_FMEP0, E_FMEP_K, E_DISPLACEMENT = range(8)
-E_WORK_RPM = 8
-N_ENGINE_PARAMS: Final = 9
-
-
 def engine_request(
-    params: np.ndarray,
+    max_step: float,
+    shaft: np.ndarray,
     state: np.ndarray,
     t_in: np.ndarray,
     regen_in: np.ndarray,
@@ -291,16 +297,16 @@ def engine_request(
     speed_out: np.ndarray,
 ) -> None:
     """EngineSpeedRequest.step for each tick in turn: override on, and the requested
-    speed (rpm); state [omega request, last t (NaN: none)]."""
-    max_step = params[E_MAX_STEP]
-    w_work = params[E_W_WORK]
-    w_max = params[E_W_MAX]
-    inertia = params[E_INERTIA]
-    aux = params[E_AUX]
-    fmep0 = params[E_FMEP0]
-    fmep_k = params[E_FMEP_K]
-    displacement = params[E_DISPLACEMENT]
-    work_rpm = params[E_WORK_RPM]
+    speed (rpm); `shaft` as energy_kernel.pack_shaft lays it out; state [omega request,
+    last t (NaN: none)]."""
+    w_work = shaft[SH_W_WORK]
+    w_max = shaft[SH_W_MAX]
+    inertia = shaft[SH_INERTIA]
+    aux = shaft[SH_AUX]
+    fmep0 = shaft[SH_FMEP0]
+    fmep_k = shaft[SH_FMEP_K]
+    displacement = shaft[SH_DISPLACEMENT]
+    work_rpm = shaft[SH_WORK_RPM]
     omega_request = state[0]
     last_t = state[1]
     for i in range(t_in.shape[0]):
@@ -346,27 +352,17 @@ class EngineRequestKernel:
     def __init__(
         self, spec: EngineSpeedRequest, kernel: EngineRequestKernelFunction = engine_request
     ) -> None:
-        shaft = spec.shaft
         self.kernel = kernel
-        params = np.zeros(N_ENGINE_PARAMS)
-        params[E_MAX_STEP] = spec.MAX_STEP_S
-        params[E_W_WORK] = shaft.working_omega
-        params[E_W_MAX] = shaft.max_omega
-        params[E_INERTIA] = shaft.inertia_kgm2
-        params[E_AUX] = shaft.aux_power_w
-        params[E_FMEP0] = shaft.fmep_pa_at_working
-        params[E_FMEP_K] = shaft.fmep_pa_per_krpm
-        params[E_DISPLACEMENT] = shaft.displacement_m3
-        params[E_WORK_RPM] = shaft.working_speed_rpm
-        self._params = params
-        self._state = np.array([shaft.working_omega, math.nan])
+        self._max_step = spec.MAX_STEP_S
+        self._shaft = pack_shaft(spec.shaft)
+        self._state = np.array([spec.shaft.working_omega, math.nan])
 
     def run(self, t: np.ndarray, regen: np.ndarray, power_kw: np.ndarray) -> list[EngineRequest]:
         """The TSC1 content of each tick, as EngineSpeedRequest.step gives it."""
         n = len(t)
         on = np.empty(n, dtype=np.bool_)
         speed = np.empty(n)
-        self.kernel(self._params, self._state, t, regen, power_kw, on, speed)
+        self.kernel(self._max_step, self._shaft, self._state, t, regen, power_kw, on, speed)
         control = OverrideMode.SPEED_CONTROL
         return [
             EngineRequest(control, s) if o else OVERRIDE_OFF
