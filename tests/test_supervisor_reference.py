@@ -63,7 +63,7 @@ def reference_matrix(cfg: SupervisorConfig) -> np.ndarray:
             leave = leave**scale / (leave**scale + (1 - leave) ** scale)
         a[i, i] = 1 - leave
         for j, w in shares.items():
-            a[i, j] += leave * w / total
+            a[i, j] += leave * (w / total)
     return a
 
 
@@ -434,3 +434,23 @@ def test_the_hold_restarts_when_the_belief_came_back_in_between() -> None:
     # held for less than hold_low_confidence_s from its own start: 50 samples of 20 ms
     assert len(held) == round(cfg.hold_low_confidence_s / DT)
     assert second[-1].phase == X  # and then it is let go
+
+
+def test_a_share_so_small_that_leave_times_it_underflows_still_gives_rows_of_one() -> None:
+    """Found by the property above (2026-12-24): with redig_share 5e-324 and unloading not
+    allowed, loaded travel's only exit is that share; leave * 5e-324 underflowed to 0 before
+    the division by the total, so the row summed to 0.98. The share is taken first now."""
+    cfg = SupervisorConfig(
+        mean_travel_s=1.0,
+        mean_loading_s=1.0,
+        mean_unloading_s=1.0,
+        redig_share=5e-324,
+        out_of_order_share=0.0,
+        travel_self_loop_scale=1.0,
+        work_self_loop_scale=1.0,
+        lag_samples=0,
+        allowed_transitions=frozenset({(T, L), (L, T)}),
+    )
+    a = np.array(cfg.transition_matrix())
+    assert np.allclose(a.sum(axis=1), 1.0, rtol=0, atol=1e-15), a
+    assert a[2, 1] == pytest.approx(0.02)  # loaded travel leaves to loading, all of it

@@ -349,7 +349,7 @@ class SupervisorConfig:
             row = [0.0] * len(HiddenState)
             row[i] = 1.0 - leave
             for j, w in shares.items():
-                row[j] += leave * w / total
+                row[j] += leave * (w / total)  # the share first: leave * w may underflow
             rows.append(tuple(row))
         return tuple(rows)
 
