@@ -328,3 +328,144 @@ def test_accept_steady_refuses_a_frame_after_a_clock_step_and_names_the_specs() 
     assert not m.accept_steady(last_t + 1.5, HYD, 12, values, last_t)
     assert not m.accept_steady(last_t + 0.02, "Other", 12, values, last_t)
     assert m.accept_steady(last_t + 0.02, HYD, 12, values, last_t)
+
+
+# -- Steady runs (replay/steady.py): steady_state says when a run may start, and
+# -- book_steady_run books what it did as accept_steady and sample() would have.
+
+
+def _steady_frames(monitor: InputMonitor, frames: int, samples_every: int = 2):
+    """The frames a steady run would take next from `monitor`'s steady state: each message's
+    counter one step on, 20 ms apart, alternating, with a sample after every
+    `samples_every` frames. Returns them as (t, name, counter, values) and the sample times."""
+    state = monitor.steady_state()
+    assert state is not None
+    counters = dict(state.last_counter)
+    t = max(state.last_valid_t.values())
+    names = list(counters)
+    out, sample_times = [], []
+    for i in range(frames):
+        name = names[i % len(names)]
+        if i % len(names) == 0:
+            t = round(t + 0.02, 6)
+        counters[name] = (counters[name] + 1) % 16
+        values = {"BucketCylPressureDiff": 20.0 + i, "BoomCylPressureDiff": 80.0}
+        if name == DRV:
+            values = {"VehicleSpeed": 8.0, "DriveCircuitPressureDiff": 120.0 + i}
+            values["DirectionSelector"] = 1.0
+        out.append((t + 0.001 * (i % len(names)), name, counters[name], values))
+        if (i + 1) % samples_every == 0:
+            sample_times.append(round(t + 0.01, 6))
+    return out, sample_times
+
+
+def _run_both(sequence, frames: int):
+    """A monitor after `sequence`, then a steady run's frames booked one by one through
+    accept_steady and sample(), and in one book_steady_run: the two must agree."""
+    from can_gateway.core.monitor import SteadyBooking
+
+    plain = InputMonitor(default_message_specs())
+    booked = InputMonitor(default_message_specs())
+    for t, _, results in timeline(sequence):
+        for name, result in results:
+            plain.on_frame(t, name, result)
+            booked.on_frame(t, name, result)
+        plain.sample(t)
+        booked.sample(t)
+    if plain.steady_state() is None:
+        return None
+    start = plain.steady_state()
+    # a run ticks only where the sample is valid: not while the monitor still recovers
+    sampling = start.clean_samples + 1 >= plain.config.recovery_samples
+    run, sample_times = _steady_frames(plain, frames)
+    previous = dict(start.last_valid_t)
+    samples = []
+    for (t, name, counter, values), k in zip(run, range(len(run)), strict=True):
+        assert plain.accept_steady(t, name, counter, values, previous[name])
+        previous[name] = t
+        if sampling and (k + 1) % 2 == 0:
+            samples.append(plain.sample(sample_times[len(samples)]))
+    bookings = []
+    for name in (HYD, DRV):
+        mine = [f for f in run if f[1] == name]
+        if mine:
+            bookings.append(SteadyBooking(name, len(mine), mine[-1][2], mine[-1][0], mine[-1][3]))
+    last_t = run[-1][0] if run else start.last_frame_t
+    booked.book_steady_run(bookings, last_t, len(samples))
+    assert all(s.valid for s in samples), "a steady run only books valid samples"
+    assert booked.counters() == plain.counters()
+    for name in (HYD, DRV):
+        assert booked.status(name) == plain.status(name)
+    later = round(last_t + 0.015, 6)
+    assert booked.sample(later) == plain.sample(later)
+    assert booked.steady_state() == plain.steady_state()
+    return plain
+
+
+@settings(max_examples=150, deadline=None)
+@given(ops, st.integers(0, 12))
+def test_a_steady_run_books_as_accept_steady_and_sample_would(sequence, frames):
+    _run_both(sequence, frames)
+
+
+def test_a_steady_run_after_good_cycles_is_booked_in_full():
+    assert _run_both([("good_cycles", 12, 0, 0, None)], 10) is not None
+
+
+def test_steady_state_is_there_only_in_the_steady_state():
+    from can_gateway.core.monitor import SteadyState
+
+    monitor = InputMonitor(default_message_specs())
+    assert monitor.steady_state() is None  # NO_DATA
+    t = 0.0
+
+    def cycle(*, drive_counter_jump: int = 0, bad: str | None = None, sample: bool = True):
+        nonlocal t
+        t = round(t + 0.02, 6)
+        k = round(t / 0.02)
+        for name in (HYD, DRV):
+            values = _VALUES[name]
+            counter = (k + (drive_counter_jump if name == DRV else 0)) % 16
+            if name == bad:
+                monitor.on_frame(t, name, contracts.Rejected(contracts.RejectReason.BAD_CRC, name))
+            else:
+                monitor.on_frame(t, name, Decoded(name, values, counter))
+        if sample:
+            monitor.sample(t)
+
+    for _ in range(4):
+        cycle()
+    assert monitor.steady_state() is None  # VALID, but the window is not full yet
+    for _ in range(4):
+        cycle()
+    state = monitor.steady_state()
+    assert isinstance(state, SteadyState)
+    assert state.last_counter == {HYD: 8 % 16, DRV: 8 % 16}
+    assert state.last_valid_t == {HYD: t, DRV: t}
+    assert state.timeout_s == {HYD: TIMEOUT_S + 1e-9, DRV: TIMEOUT_S + 1e-9}
+    assert state.values == {**_VALUES[HYD], **_VALUES[DRV]}
+    assert state.last_frame_t == t
+    assert state.clean_samples == 6  # the first two samples: STARTING, until VALID
+    cycle(bad=DRV)  # a CRC error: a bad check in the window, the last frame not good
+    assert monitor.steady_state() is None
+    for _ in range(8):
+        cycle()
+    assert monitor.steady_state() is not None  # the window full of good checks again
+    # an implausible value: not good, the window untouched; then a good frame, no sample yet
+    t = round(t + 0.02, 6)
+    monitor.on_frame(t, DRV, contracts.Rejected(contracts.RejectReason.OUT_OF_RANGE, DRV))
+    assert monitor.steady_state() is None
+    k = round(t / 0.02)
+    monitor.on_frame(t, DRV, Decoded(DRV, _VALUES[DRV], k % 16))
+    monitor.on_frame(t, HYD, Decoded(HYD, _VALUES[HYD], k % 16))
+    assert monitor.steady_state() is None  # bad since the last sample
+    monitor.sample(t)
+    assert monitor.steady_state() is not None
+    monitor.reset()
+    assert monitor.steady_state() is None
+
+
+_VALUES = {
+    HYD: {"BucketCylPressureDiff": 20.0, "BoomCylPressureDiff": 80.0},
+    DRV: {"VehicleSpeed": 8.0, "DriveCircuitPressureDiff": 120.0, "DirectionSelector": 1.0},
+}

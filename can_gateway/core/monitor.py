@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from numbers import Integral
@@ -161,6 +161,27 @@ class InputSample(NamedTuple):  # immutable and cheap to build, once per tick
     valid: bool
     fault: FaultCode | None
     stale: tuple[str, ...]  # messages without a valid frame within their timeout
+
+
+class SteadyState(NamedTuple):
+    """What the array reader's steady runs start from (InputMonitor.steady_state)."""
+
+    last_counter: dict[str, int]  # per message
+    last_valid_t: dict[str, float]
+    timeout_s: dict[str, float]
+    values: dict[str, float]  # the sample's values, as sample() would merge them
+    last_frame_t: float
+    clean_samples: int
+
+
+class SteadyBooking(NamedTuple):
+    """One message's frames booked by a steady run (InputMonitor.book_steady_run)."""
+
+    message: str
+    frames: int
+    last_counter: int
+    last_valid_t: float
+    values: dict[str, float]  # its last frame's
 
 
 @dataclass(frozen=True, slots=True)
@@ -433,6 +454,11 @@ class InputMonitor:
 
     # -- the array reader's steady state ---------------------------------------
 
+    @property
+    def watched_messages(self) -> tuple[str, ...]:
+        """The messages this monitor judges, in the order a sample merges their values."""
+        return tuple(self._receivers)
+
     def message_spec(self, message: str) -> MessageSpec | None:
         """The limits a message is judged by (the array reader checks them on arrays)."""
         rx = self._receivers.get(message)
@@ -482,6 +508,60 @@ class InputMonitor:
         rx.last_valid_t = t
         rx.last_good = True
         return True
+
+    def steady_state(self) -> SteadyState | None:
+        """The state a steady run starts from (replay/steady.py), or None unless every message
+        is in the one accept_steady books and sample() takes: VALID with a full window of
+        good checks, its last frame good and no bad one since the last sample."""
+        last_counter: dict[str, int] = {}
+        last_valid_t: dict[str, float] = {}
+        timeout_s: dict[str, float] = {}
+        values: dict[str, float] = {}
+        window = self.config.window_size
+        for name, rx in self._receivers.items():
+            if (
+                rx.state is not E2EState.VALID
+                or rx.window_ok != window
+                or not rx.last_good
+                or rx.bad_since_sample
+                or rx.last_counter is None
+                or rx.last_valid_t is None
+            ):
+                return None
+            last_counter[name] = rx.last_counter
+            last_valid_t[name] = rx.last_valid_t
+            timeout_s[name] = rx.timeout_s
+            values.update(rx.values)
+        if self._last_frame_t is None:
+            return None
+        return SteadyState(
+            last_counter, last_valid_t, timeout_s, values, self._last_frame_t, self._clean_samples
+        )
+
+    def book_steady_run(
+        self, booked: Sequence[SteadyBooking], last_frame_t: float, samples: int
+    ) -> None:
+        """What a steady run did, booked as accept_steady and sample() would have: the
+        frames of each message (accepted, their checks good), then `samples` valid samples."""
+        counters = self._counters
+        frames = 0
+        for b in booked:
+            rx = self._receivers[b.message]
+            rx.last_counter = b.last_counter
+            rx.last_check = CheckStatus.OK
+            rx.good_checks += b.frames
+            rx.values = b.values
+            rx.last_valid_t = b.last_valid_t
+            frames += b.frames  # the window stays full of good checks
+        # a steady state has had good frames, so these keys exist; and no message was bad
+        # since the last sample, so there is nothing for a sample to clear
+        counters["frames"] += frames
+        counters["verdict.ok"] += frames
+        counters["accepted"] += frames
+        if samples:
+            self._count("sample.valid", samples)
+            self._clean_samples += samples
+        self._last_frame_t = last_frame_t
 
     def _check_counter(self, rx: _Receiver, counter: int) -> CheckStatus:
         if rx.last_counter is None:

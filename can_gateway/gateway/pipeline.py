@@ -472,6 +472,18 @@ class Pipeline:
         self.last_accepted = result.message
         return True
 
+    @property
+    def bus_fault_held_until(self) -> float | None:
+        """Until when a bus fault is held (-inf: none), for a steady run of the array
+        reader; None while a bus fault's clearing is still to be reported."""
+        return self._bus_fault_until if self._bus_fault_kind is None else None
+
+    def book_steady_frames(self, frames: int, last_message: str) -> None:
+        """Frames a steady run took (replay/steady.py), counted as on_frame counts them."""
+        self.counters.frames_in += frames
+        self.counters.frames_accepted += frames
+        self.last_accepted = last_message
+
     def _on_error_frame(self, t: float, can_id: int, data: bytes | bytearray) -> None:
         self.counters.error_frames += 1
         kind = error_frame_kind(can_id, data)
@@ -514,8 +526,12 @@ class Pipeline:
     # A tick in two stages, so replay can score many windows in one model call: `prepare`
     # depends only on frames (inputs, features), `decide` on what the model said and on
     # the supervisor's and strategy's own state. tick() == decide(prepare(), score).
-    def prepare(self, t: float, row: int) -> PreparedTick:
-        """Stage 1: sample the inputs, push the features; a full window goes into batch row `row`."""
+    def prepare(self, t: float, row: int, sampled: list[float] | None = None) -> PreparedTick:
+        """Stage 1: sample the inputs, push the features; a full window goes into batch row `row`.
+
+        `sampled`: the valid sample the monitor would give at `t` (INPUT_SIGNALS' values in
+        order), already booked with it by the array reader's steady runs
+        (replay/steady.py); the monitor is then not asked again."""
         self.counters.ticks += 1
         self._now = t
         sample_t = round(t - self.period - self.spec.delay_s, 6)
@@ -524,19 +540,25 @@ class Pipeline:
             # Here, not in decide(): in a replay batch the frames have run ahead of decide.
             self.events.append(Event(t, "bus_fault_cleared", {"kind": self._bus_fault_kind}))
             self._bus_fault_kind = None
-        try:
-            inputs = self.monitor.sample(t)
-            values, valid, fault = inputs.values, bool(inputs.valid), inputs.fault
-        except Exception as exc:
-            self.events.append(Event(t, "monitor_error", {"error": f"{type(exc).__name__}: {exc}"}))
-            values, valid, fault = None, False, FaultCode.INPUT_INVALID
-        if valid and values is not None:
-            try:
-                row_values = [float(values[name]) for name in INPUT_SIGNALS]
-            except (KeyError, TypeError, ValueError):
-                valid, fault = False, FaultCode.INPUT_INVALID
+        fault: FaultCode | None = None
+        if sampled is not None:
+            valid, row_values = True, sampled
         else:
-            valid = False
+            try:
+                inputs = self.monitor.sample(t)
+                values, valid, fault = inputs.values, bool(inputs.valid), inputs.fault
+            except Exception as exc:
+                self.events.append(
+                    Event(t, "monitor_error", {"error": f"{type(exc).__name__}: {exc}"})
+                )
+                values, valid, fault = None, False, FaultCode.INPUT_INVALID
+            if valid and values is not None:
+                try:
+                    row_values = [float(values[name]) for name in INPUT_SIGNALS]
+                except (KeyError, TypeError, ValueError):
+                    valid, fault = False, FaultCode.INPUT_INVALID
+            else:
+                valid = False
         if self._on_sample is not None:
             self._on_sample(sample_t, row_values if valid else None)
         if valid:

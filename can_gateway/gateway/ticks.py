@@ -10,8 +10,9 @@ the Pipeline's), sockets, files, wall clocks.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import NamedTuple
 
 import numpy as np
 
@@ -27,6 +28,18 @@ def _predict_or_exception(scorer: Scorer, windows: np.ndarray) -> ScoreOutcome:
         return scorer.predict(windows)
     except Exception as exc:  # handed back to the pipeline thread, counted there
         return exc
+
+
+class SteadyGrid(NamedTuple):
+    """The TickDriver's grid state that a steady run reads and hands back."""
+
+    k: int  # grid index of the next tick
+    last_tick_t: float
+    early_floor: float
+    last_frame_t: float | None
+    seen: tuple[str, ...]  # machine messages accepted in the period of tick seen_k
+    seen_k: int | None
+    early_ticks: int
 
 
 class TickDriver:
@@ -203,11 +216,46 @@ class TickDriver:
             self._due = round(self._k * self.period, 6)
             self._tick(t, out)
 
-    def _tick(self, t: float, out: list[TickResult]) -> None:
+    def steady_state(self) -> SteadyGrid | None:
+        """Where the grid stands, for a steady run of the array reader (replay/steady.py);
+        None before the first frame, with a recorder or without early ticks."""
+        if self._k is None or self.recorder is not None or not self.early or self.batch == 1:
+            return None
+        return SteadyGrid(
+            self._k,
+            self._last_tick_t,
+            self._early_floor,
+            self.last_frame_t,
+            tuple(self._seen),
+            self._seen_k,
+            self.early_ticks,
+        )
+
+    def run_steady(
+        self,
+        grid: SteadyGrid,
+        ticks: Sequence[float],
+        samples: Sequence[list[float]],
+        out: list[TickResult],
+    ) -> None:
+        """What a steady run did: the grid where it left it, and its ticks, each with the
+        sample it took (Pipeline.prepare's `sampled`), run in order."""
+        self._k = grid.k
+        self._due = round(grid.k * self.period, 6)
+        self._last_tick_t = grid.last_tick_t
+        self._early_floor = grid.early_floor
+        self.last_frame_t = grid.last_frame_t
+        self._seen = set(grid.seen)
+        self._seen_k = grid.seen_k
+        self.early_ticks = grid.early_ticks
+        for t, sample in zip(ticks, samples, strict=True):
+            self._tick(t, out, sample)
+
+    def _tick(self, t: float, out: list[TickResult], sampled: list[float] | None = None) -> None:
         if self.batch == 1:
             out.append(self.pipeline.tick(t))
             return
-        prepared = self.pipeline.prepare(t, self._rows)
+        prepared = self.pipeline.prepare(t, self._rows, sampled)
         self._pending.append(prepared)
         if prepared.window_row is not None:
             self._rows += 1
