@@ -23,13 +23,17 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 
+import numpy as np
+
 from can_gateway.core.contracts import CheckedFrame, Frame
 from can_gateway.gateway.pipeline import Pipeline, TickResult
 from can_gateway.gateway.ticks import TickDriver
 from can_gateway.replay.array_decode import MessageDecoder, decode_candidates
 from can_gateway.replay.candump_arrays import FrameArrays
+from can_gateway.replay.steady import SteadyKernel, SteadyRuns
 
 BATCH_WINDOWS = 2048  # windows per model call (ONNX Runtime needs some 50 MB for its buffers)
+RETRY_AFTER = 16  # frames before a steady run is tried again where one did not begin
 
 
 def message_decoders(pipeline: Pipeline) -> list[MessageDecoder]:
@@ -52,9 +56,12 @@ def replay_arrays(
     *,
     batch: int = BATCH_WINDOWS,
     overlap: bool = False,
+    steady: SteadyKernel | None = None,
 ) -> tuple[float | None, float | None]:
     """Feed every frame of `chunks` through a TickDriver; `emit` gets the results in order.
 
+    `steady`: the steady-run kernel (replay/steady.py; replay/jit.py compiles it), which
+    books the frames of a steady stretch in one call; None: every frame one by one.
     Returns the first and last frame stamps.
     """
     driver = TickDriver(pipeline, batch=min(batch, pipeline.max_batch), overlap=overlap)
@@ -62,7 +69,9 @@ def replay_arrays(
     names = [d.layout.name for d in decoders]
     signal_names = [d.names for d in decoders]
     index_of = {name: i for i, name in enumerate(names)}
-    last_accepted = [-2] * len(decoders)  # frame number of each message's last accepted frame
+    # frame number of each message's last accepted frame
+    last_accepted = np.full(len(decoders), -2, dtype=np.int64)
+    runs = SteadyRuns.for_pipeline(pipeline, driver, signal_names, names, steady)
     sources = frozenset(pipeline.config.bus.source_addresses)
     apply = driver.apply
     first_t: float | None = None
@@ -82,17 +91,33 @@ def replay_arrays(
         message = cand.message.tolist()
         if first_t is None and n:
             first_t = ts[0]
-        for i in range(n):
+        retry = 0  # the first frame a steady run is tried at again
+        i = 0
+        while i < n:
             m = message[i]
             checked = None
             if m >= 0 and cand.previous[i] == last_accepted[m]:
-                checked = CheckedFrame(
-                    ts[i],
-                    names[m],
-                    cand.counter[i],
-                    dict(zip(signal_names[m], cand.values[i] or (), strict=True)),
-                    cand.previous_t[i],
-                )
+                if runs is not None and i >= retry:
+                    out: list[TickResult] = []
+                    stop = runs.run(arrays.t, cand, i, number, last_accepted, out)
+                    if out:
+                        emit(out)
+                    # where a run stopped, that frame is not steady: the objects take it
+                    retry = stop + 1 if stop > i else i + RETRY_AFTER
+                    if stop >= n:
+                        break
+                    i = stop
+                    m = message[i]
+                    if m < 0 or cand.previous[i] != last_accepted[m]:
+                        m = -1
+                if m >= 0:
+                    checked = CheckedFrame(
+                        ts[i],
+                        names[m],
+                        cand.counter[i],
+                        dict(zip(signal_names[m], cand.values[i] or (), strict=True)),
+                        cand.previous_t[i],
+                    )
             data = payloads[i] if payloads is not None else blob[8 * i : 8 * i + dlc[i]]
             accepted, results = apply(Frame(ts[i], ids[i], data, ext[i], rem[i], err[i]), checked)
             if accepted:
@@ -101,6 +126,7 @@ def replay_arrays(
                     last_accepted[k] = number + i
             if results:
                 emit(results)
+            i += 1
         number += n
         if n:
             last_t = ts[-1]

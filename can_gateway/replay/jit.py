@@ -11,6 +11,7 @@ kernels run interpreted only in the tests that hold them to it.
 from __future__ import annotations
 
 import functools
+import types
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -30,20 +31,39 @@ from can_gateway.core.strategy_kernel import (
 )
 from can_gateway.core.supervisor_kernel import SuperviseKernel, SupervisorKernel, supervise
 from can_gateway.gateway.pipeline import Pipeline
+from can_gateway.replay.steady import (
+    FLOAT_SLOTS,
+    INT_SLOTS,
+    SteadyKernel,
+    sample_is_clean,
+    steady_run,
+)
 
-K = TypeVar("K", bound=Callable[..., None])
+K = TypeVar("K", bound=Callable[..., object])
 
 _EMPTY, _FLAGS, _INTS = np.empty(0), np.empty(0, np.bool_), np.empty(0, np.int64)
 
 
-def _compiled(function: K, warm_up: Callable[[Any], object]) -> K | None:
+def _compiled(
+    function: K, warm_up: Callable[[Any], object], helpers: tuple[Callable[..., Any], ...] = ()
+) -> K | None:
     """`function` compiled with numba's disk cache and loaded now, at start-up, by
-    `warm_up` (a call with the argument types of every later one); None without numba."""
+    `warm_up` (a call with the argument types of every later one); None without numba.
+    `helpers`: plain functions of its module that it calls, compiled too (a compiled
+    function calls only compiled ones; the module itself never imports numba)."""
     if kernel_compiler() is None:
         return None
     import numba
 
-    kernel = cast(K, numba.njit(cache=True, nogil=True)(function))
+    njit = numba.njit(cache=True, nogil=True)
+    if helpers:
+        namespace = dict(function.__globals__)
+        namespace.update({helper.__name__: njit(helper) for helper in helpers})
+        clone = types.FunctionType(function.__code__, namespace, function.__name__)
+        clone.__qualname__ = function.__qualname__
+        clone.__module__ = function.__module__
+        function = cast(K, clone)
+    kernel = cast(K, njit(function))
     warm_up(kernel)
     return kernel
 
@@ -102,3 +122,37 @@ def use_compiled_kernels(pipeline: Pipeline) -> None:
         kernel = compiled()
         if kernel is not None:
             use(kernel)
+
+
+@functools.cache
+def compiled_steady_run() -> SteadyKernel | None:
+    """replay.steady.steady_run compiled, or None (the array reader books frame by frame)."""
+    return _compiled(steady_run, _warm_up_steady_run, (sample_is_clean,))
+
+
+def _warm_up_steady_run(kernel: SteadyKernel) -> None:
+    f, i = np.zeros(1), np.zeros(1, np.int64)
+    kernel(
+        _EMPTY,
+        _INTS,
+        _INTS,
+        _EMPTY,
+        _INTS,
+        np.empty((0, 1)),
+        0,
+        0,
+        f,
+        0,
+        np.zeros(FLOAT_SLOTS),
+        np.zeros(INT_SLOTS, np.int64),
+        i,
+        f,
+        f,
+        i.copy(),
+        i.copy(),
+        i.copy(),
+        np.zeros((1, 1), np.int64),
+        f.copy(),
+        np.empty(1),
+        np.empty((1, 1)),
+    )
