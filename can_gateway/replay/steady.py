@@ -28,8 +28,8 @@ Pure: no I/O, no clock (time is the frames' stamps).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Final, Protocol
+from collections.abc import Callable, Sequence
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -238,32 +238,8 @@ def steady_run(
     return i, ticks
 
 
-class SteadyKernel(Protocol):
-    def __call__(
-        self,
-        t: FloatArray,
-        message: IntArray,
-        previous: IntArray,
-        previous_t: FloatArray,
-        counter: IntArray,
-        values: FloatArray,
-        start: int,
-        first_frame: int,
-        grid: FloatArray,
-        grid_k: int,
-        floats: FloatArray,
-        ints: IntArray,
-        last_counter: IntArray,
-        last_valid_t: FloatArray,
-        timeout_s: FloatArray,
-        last_accepted: IntArray,
-        last_row: IntArray,
-        booked: IntArray,
-        columns: IntArray,
-        current: FloatArray,
-        tick_t: FloatArray,
-        tick_values: FloatArray,
-    ) -> tuple[int, int]: ...
+# steady_run itself or its compiled form (replay/jit.py); its signature is steady_run's
+SteadyKernel = Callable[..., tuple[int, int]]
 
 
 class SteadyRuns:
