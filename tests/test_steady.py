@@ -24,16 +24,24 @@ from can_gateway.replay import ReplayStats, ResultSink, pipeline_for, replay_log
 from can_gateway.replay import steady as steady_module
 from can_gateway.replay.arrays import replay_arrays
 from can_gateway.replay.candump_arrays import read_candump_arrays
-from can_gateway.replay.jit import compiled_steady_run
-from can_gateway.replay.steady import SteadyKernel, SteadyRuns, steady_run
+from can_gateway.replay.jit import compiled_steady_kernels
+from can_gateway.replay.steady import INTERPRETED, SteadyKernels, SteadyRuns
 from tests.test_engines import damage
 
 pytestmark = pytest.mark.skipif(not default_model().exists(), reason="no shipped model")
 
-KERNELS = {"interpreted": steady_run, "compiled": compiled_steady_run()}
+KERNELS = {"interpreted": INTERPRETED, "compiled": compiled_steady_kernels()}
 # A monitor whose timeout outlasts the forward jump and the grid's gap, and a longer recovery:
 # each of the run's stop rules is then the one that stops it somewhere.
 LONG_TIMEOUT = {"gateway": {"input_timeout_s": 2.0, "max_gap_s": 0.5, "recovery_samples": 6}}
+# A calibrated machine whose boom reads 3x after it: the run's block of samples calibrated,
+# and the input guard entering out_of_distribution inside a run.
+CALIBRATED = {
+    "calibration": {
+        "BucketCylPressureDiff": {"gain": 1.3, "offset": -2.5},
+        "BoomCylPressureDiff": {"gain": 3.0, "offset": 0.0},
+    }
+}
 
 
 def silences(clean: Path, out: Path, seed: int) -> Path:
@@ -84,7 +92,7 @@ def _frames_reader(
 
 
 def _steady_reader(
-    log: Path, kernel: SteadyKernel, chunk_bytes: int | None = None, config: dict | None = None
+    log: Path, kernel: SteadyKernels, chunk_bytes: int | None = None, config: dict | None = None
 ) -> tuple[bytes, bytes, object, ReplayStats, SteadyRuns]:
     pipeline = pipeline_for(Settings.model_validate(config or {}), None, "arrays")
     decisions: list[str] = []
@@ -182,7 +190,9 @@ def test_steady_runs_hold_under_drawn_damage_and_chunks(
 
 
 @pytest.mark.parametrize("kernel", list(KERNELS))
-@pytest.mark.parametrize("config", [None, LONG_TIMEOUT], ids=["default", "long_timeout"])
+@pytest.mark.parametrize(
+    "config", [None, LONG_TIMEOUT, CALIBRATED], ids=["default", "long_timeout", "calibrated"]
+)
 @pytest.mark.parametrize("seed", [1, 2])
 def test_steady_runs_stop_where_one_message_falls_silent_or_the_clock_steps(
     clean_log: Path, tmp_path: Path, seed: int, kernel: str, config: dict | None
@@ -193,6 +203,8 @@ def test_steady_runs_stop_where_one_message_falls_silent_or_the_clock_steps(
     reference = _frames_reader(log, config)
     faults = reference[2].counters.fault_ticks
     assert faults.get("input_timeout", 0) > 0 or faults.get("input_invalid", 0) > 0
+    if config is CALIBRATED:  # the guard's events come out of runs too
+        assert any(e.name == "out_of_distribution" for e in reference[3].events)
     _assert_same(reference, _steady_reader(log, KERNELS[kernel], None, config), 0.5)
     both = damage(log, tmp_path / f"silent_damaged{seed}.log", seed)
     _assert_same(

@@ -13,7 +13,7 @@ compute the same numbers; a test holds them to it.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
@@ -23,6 +23,8 @@ import numpy.typing as npt
 from can_gateway.core.signals import INPUT_SIGNALS, SAMPLE_PERIOD_S, Direction
 
 FloatArray = npt.NDArray[np.float64]
+# core.features_kernel.low_pass or its compiled form: (inputs, state, alpha, restart) -> rows
+LowPass = Callable[[FloatArray, FloatArray, float, bool], FloatArray]
 
 DIRECTION_INDEX = INPUT_SIGNALS.index("DirectionSelector")
 ALLOWED_WINDOWS = (9, 15, 25)
@@ -296,6 +298,27 @@ class DeferredFeatures(_FilteredRows):
             return None
         self._ends.append(len(self._rows) - 1)
         return self._placeholder
+
+    def push_block(self, samples: FloatArray, low_pass: LowPass) -> int:
+        """`push` of every row of `samples` (physical, INPUT_SIGNALS order) in one call of
+        `low_pass` (core.features_kernel.low_pass or its compiled form); returns how many
+        of them completed a window."""
+        m = len(samples)
+        if not m:
+            return 0
+        inputs = physical_to_inputs(samples)
+        state = np.array(self._state, dtype=np.float64)
+        filtered = low_pass(inputs, state, self._alpha, self.count == 0)
+        self._state = state.tolist()
+        first = len(self._rows)
+        self._rows.extend(filtered.tolist())
+        if self.count == 0:
+            self._starts.append(first)
+        w = self.spec.window
+        complete = max(0, w - 1 - self.count)  # rows before the first full window
+        self._ends.extend(range(first + complete, first + m))
+        self.count += m
+        return max(0, m - complete)
 
     @property
     def latest(self) -> npt.NDArray[np.float32]:

@@ -27,7 +27,7 @@ from typing import Protocol, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from can_gateway.core.features import DeferredFeatures, FeatureSpec, StreamingFeatures
+from can_gateway.core.features import DeferredFeatures, FeatureSpec, LowPass, StreamingFeatures
 
 State = TypeVar("State")
 FloatArray = npt.NDArray[np.float32]
@@ -182,6 +182,15 @@ class ArrayFeed(TickFeed):
     def push(self, values: list[float], row: int) -> int | None:
         full = self.features.push(values) is not None
         return row if full else None  # the window (or the model step) comes in score()
+
+    def samples_before_window(self) -> int:
+        """How many more samples until one completes a window (0: the next one does)."""
+        return max(0, self.features.spec.window - 1 - self.features.count)
+
+    def push_block(self, samples: npt.NDArray[np.float64], low_pass: LowPass) -> int:
+        """`push` of each row of `samples` in order, filtered in one call (steady runs);
+        returns how many completed a window (the last ones)."""
+        return self._deferred().push_block(samples, low_pass)
 
     def _deferred(self) -> DeferredFeatures:
         features = self.features

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from can_gateway import __version__
 from can_gateway.config import Settings, j1939_node_config
@@ -72,7 +73,7 @@ from can_gateway.core.contracts import (
 from can_gateway.core.cycles import Cycle, CycleTracker
 from can_gateway.core.energy import RegenAccount, ShaftParams
 from can_gateway.core.energy_kernel import AccountKernel, AccountKernelFunction
-from can_gateway.core.features import FeatureSpec
+from can_gateway.core.features import FeatureSpec, LowPass
 from can_gateway.core.j1939 import (
     FAULT_DTCS,
     NULL_ADDRESS,
@@ -602,6 +603,83 @@ class Pipeline:
             bus_fault,
             network=self._take_network(),
         )
+
+    def prepare_steady(
+        self,
+        ticks: Sequence[float],
+        samples: npt.NDArray[np.float64],
+        row: int,
+        max_rows: int,
+        max_ticks: int,
+        low_pass: LowPass,
+    ) -> list[PreparedTick]:
+        """`prepare(t, row, sampled)` of the first ticks of a steady run (replay/steady.py):
+        every sample valid, no bus fault; their features filtered in one call of
+        `low_pass`. As many ticks as fill at most `max_rows` batch rows and `max_ticks`
+        ticks (the TickDriver's batch); returns their PreparedTicks, in order."""
+        feed = self.feed
+        if not isinstance(feed, ArrayFeed):  # only the array feed defers its windows
+            out = []
+            used = 0
+            for t, sample in zip(ticks[:max_ticks], samples.tolist(), strict=False):
+                prepared = self.prepare(t, row + used, sample)
+                out.append(prepared)
+                used += prepared.window_row is not None
+                if used == max_rows:
+                    break
+            return out
+        before = feed.samples_before_window()
+        m = min(len(ticks), max_ticks, before + max_rows)
+        raw = samples[:m]
+        calibration = self._calibration
+        block = raw
+        if calibration is not None:
+            gains = np.array([g for g, _ in calibration])
+            offsets = np.array([o for _, o in calibration])
+            block = raw * gains + offsets  # per value v * g + o, as prepare()
+        feed.push_block(block, low_pass)
+        raw_rows = raw.tolist() if self._on_sample is not None else None
+        rows = block.tolist()
+        out = []
+        guard = self.ood_guard
+        counters = self.counters
+        period, delay = self.period, self.spec.delay_s
+        speed_index, boom_index = self._speed_index, self._boom_index
+        direction_index = self._direction_index
+        for k in range(m):
+            t = ticks[k]
+            values = rows[k]
+            counters.ticks += 1
+            self._now = t
+            sample_t = round(t - period - delay, 6)
+            if raw_rows is not None and self._on_sample is not None:
+                self._on_sample(sample_t, raw_rows[k])
+            ood = False
+            fault = None
+            if guard is not None:
+                ood = self._guard(sample_t, values)
+                if ood:
+                    fault = FaultCode.OUT_OF_DISTRIBUTION
+            window_row = row + (k - before) if k >= before else None
+            speed = values[speed_index]
+            self._update_accel(speed)
+            out.append(
+                PreparedTick(
+                    t,
+                    sample_t,
+                    True,
+                    fault,
+                    window_row,
+                    speed,
+                    self._accel,
+                    values[boom_index],
+                    _DIRECTIONS.get(values[direction_index], Direction.NOT_AVAILABLE),
+                    False,
+                    ood,
+                    self._take_network(),
+                )
+            )
+        return out
 
     def _take_network(self) -> tuple[tuple[float, int, bytes], ...]:
         """The network-management frames received for this tick (its node's input)."""

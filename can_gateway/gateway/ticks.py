@@ -15,8 +15,10 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from can_gateway.core.contracts import CheckedFrame, Event, Frame
+from can_gateway.core.features import LowPass
 from can_gateway.gateway.feeds import ScoreOutcome, Scorer
 from can_gateway.gateway.pipeline import Pipeline, PreparedTick, TickResult
 
@@ -235,11 +237,13 @@ class TickDriver:
         self,
         grid: SteadyGrid,
         ticks: Sequence[float],
-        samples: Sequence[list[float]],
+        samples: npt.NDArray[np.float64],
         out: list[TickResult],
+        low_pass: LowPass,
     ) -> None:
         """What a steady run did: the grid where it left it, and its ticks, each with the
-        sample it took (Pipeline.prepare's `sampled`), run in order."""
+        sample it took, prepared a block at a time (Pipeline.prepare_steady) and
+        flushed where _tick would flush them."""
         self._k = grid.k
         self._due = round(grid.k * self.period, 6)
         self._last_tick_t = grid.last_tick_t
@@ -248,8 +252,22 @@ class TickDriver:
         self._seen = set(grid.seen)
         self._seen_k = grid.seen_k
         self.early_ticks = grid.early_ticks
-        for t, sample in zip(ticks, samples, strict=True):
-            self._tick(t, out, sample)
+        done = 0
+        while done < len(ticks):
+            # a block ends where _tick would flush: a full batch of rows, or of ticks
+            prepared = self.pipeline.prepare_steady(
+                ticks[done:],
+                samples[done:],
+                self._rows,
+                self.batch - self._rows,
+                4 * self.batch - len(self._pending),
+                low_pass,
+            )
+            done += len(prepared)
+            self._pending.extend(prepared)
+            self._rows += sum(p.window_row is not None for p in prepared)
+            if self._rows == self.batch or len(self._pending) >= 4 * self.batch:
+                self._flush(out)
 
     def _tick(self, t: float, out: list[TickResult], sampled: list[float] | None = None) -> None:
         if self.batch == 1:

@@ -287,7 +287,7 @@ def replay_log(
     stats = ReplayStats()
     wall0 = time.monotonic()
     emit = ResultSink(pipeline, stats, on_decision, on_command)
-    from can_gateway.replay.jit import compiled_steady_run
+    from can_gateway.replay.jit import compiled_steady_kernels
 
     with cyclic_gc_paused():
         stats.first_t, stats.last_t = replay_arrays(
@@ -295,7 +295,7 @@ def replay_log(
             chunks if tap is None else tap.chunks(chunks),
             emit,
             overlap=overlap,
-            steady=compiled_steady_run(),
+            steady=compiled_steady_kernels(),
         )
     stats.wall_s = time.monotonic() - wall0
     stats.events = pipeline.drain_events()

@@ -30,7 +30,7 @@ from can_gateway.gateway.pipeline import Pipeline, TickResult
 from can_gateway.gateway.ticks import TickDriver
 from can_gateway.replay.array_decode import MessageDecoder, decode_candidates
 from can_gateway.replay.candump_arrays import FrameArrays
-from can_gateway.replay.steady import SteadyKernel, SteadyRuns
+from can_gateway.replay.steady import SteadyKernels, SteadyRuns
 
 BATCH_WINDOWS = 2048  # windows per model call (ONNX Runtime needs some 50 MB for its buffers)
 RETRY_AFTER = 16  # frames before a steady run is tried again where one did not begin
@@ -56,12 +56,12 @@ def replay_arrays(
     *,
     batch: int = BATCH_WINDOWS,
     overlap: bool = False,
-    steady: SteadyKernel | None = None,
+    steady: SteadyKernels | None = None,
 ) -> tuple[float | None, float | None]:
     """Feed every frame of `chunks` through a TickDriver; `emit` gets the results in order.
 
-    `steady`: the steady-run kernel (replay/steady.py; replay/jit.py compiles it), which
-    books the frames of a steady stretch in one call; None: every frame one by one.
+    `steady`: the steady-run kernels (replay/steady.py; replay/jit.py compiles them),
+    which book and tick a steady stretch of frames in one call; None: every frame one by one.
     Returns the first and last frame stamps.
     """
     driver = TickDriver(pipeline, batch=min(batch, pipeline.max_batch), overlap=overlap)

@@ -20,6 +20,7 @@ import numpy as np
 from can_gateway import kernel_compiler
 from can_gateway.core.energy import RegenAccount
 from can_gateway.core.energy_kernel import AccountKernel, AccountKernelFunction, account
+from can_gateway.core.features_kernel import low_pass
 from can_gateway.core.strategy import EngineSpeedRequest, RegenStrategy
 from can_gateway.core.strategy_kernel import (
     EngineRequestKernel,
@@ -35,6 +36,7 @@ from can_gateway.replay.steady import (
     FLOAT_SLOTS,
     INT_SLOTS,
     SteadyKernel,
+    SteadyKernels,
     sample_is_clean,
     steady_run,
 )
@@ -125,9 +127,15 @@ def use_compiled_kernels(pipeline: Pipeline) -> None:
 
 
 @functools.cache
-def compiled_steady_run() -> SteadyKernel | None:
-    """replay.steady.steady_run compiled, or None (the array reader books frame by frame)."""
-    return _compiled(steady_run, _warm_up_steady_run, (sample_is_clean,))
+def compiled_steady_kernels() -> SteadyKernels | None:
+    """replay.steady.steady_run and core.features_kernel.low_pass compiled, or None (the
+    array reader books frame by frame)."""
+    run = _compiled(steady_run, _warm_up_steady_run, (sample_is_clean,))
+    if run is None:
+        return None
+    filtered = _compiled(low_pass, lambda k: k(np.zeros((1, 5)), np.zeros(5), 0.5, True))
+    assert filtered is not None  # numba is there: run was compiled
+    return SteadyKernels(run, filtered)
 
 
 def _warm_up_steady_run(kernel: SteadyKernel) -> None:

@@ -29,12 +29,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Final
+from typing import Final, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from can_gateway.core.e2e import COUNTER_MODULO
+from can_gateway.core.features import LowPass
+from can_gateway.core.features_kernel import low_pass
 from can_gateway.core.monitor import SteadyBooking
 from can_gateway.core.signals import INPUT_SIGNALS
 from can_gateway.gateway.pipeline import Pipeline, TickResult
@@ -242,6 +244,17 @@ def steady_run(
 SteadyKernel = Callable[..., tuple[int, int]]
 
 
+class SteadyKernels(NamedTuple):
+    """The two kernels a steady run calls: the frames (steady_run) and the features'
+    low-pass (core.features_kernel.low_pass), both compiled (replay/jit.py) or both not."""
+
+    run: SteadyKernel
+    low_pass: LowPass
+
+
+INTERPRETED: Final = SteadyKernels(steady_run, low_pass)  # for the tests that hold them
+
+
 class SteadyRuns:
     """The array reader's steady runs over one pipeline and its TickDriver (module docs).
 
@@ -258,8 +271,10 @@ class SteadyRuns:
         names: Sequence[str],
         columns: IntArray,
         kernel: SteadyKernel,
+        low_pass: LowPass,
     ) -> None:
         self.pipeline = pipeline
+        self.low_pass = low_pass
         self.driver = driver
         self.names = tuple(names)
         self.columns = columns
@@ -288,12 +303,12 @@ class SteadyRuns:
         driver: TickDriver,
         signal_names: Sequence[Sequence[str]],
         message_names: Sequence[str],
-        kernel: SteadyKernel | None,
+        kernels: SteadyKernels | None,
     ) -> SteadyRuns | None:
         """Steady runs for this reader's decoders (`message_names[m]` with `signal_names[m]`),
         or None where they do not apply (no compiled kernel, or the monitor watches
         messages without a decoder, or the decoders' signals do not make the sample)."""
-        if kernel is None or not message_names or len(message_names) > 62:
+        if kernels is None or not message_names or len(message_names) > 62:
             return None
         watched = set(pipeline.monitor.watched_messages)
         if watched != set(message_names) or set(pipeline.machine_messages) != watched:
@@ -310,7 +325,7 @@ class SteadyRuns:
                     columns[m, s] = INPUT_SIGNALS.index(name)
         if not set(INPUT_SIGNALS) <= covered:
             return None
-        runs = cls(pipeline, driver, message_names, columns, kernel)
+        runs = cls(pipeline, driver, message_names, columns, kernels.run, kernels.low_pass)
         runs.signal_names = tuple(tuple(s) for s in signal_names)
         return runs
 
@@ -397,8 +412,9 @@ class SteadyRuns:
                 int(ints[I_EARLY_TICKS]),
             ),
             tick_t[:ticks].tolist(),
-            tick_values[:ticks].tolist(),
+            tick_values[:ticks],
             out,
+            self.low_pass,
         )
         if stop > start:
             self.runs += 1
