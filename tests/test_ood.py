@@ -442,10 +442,10 @@ def test_the_level_statistic_low_passes_a_single_sample_spike() -> None:
     # the timestamps are the default spacing when none are given
     t = np.arange(len(x)) * P
     assert fit_envelope(x, t=t)["levels"] == fit_envelope(x)["levels"]
-    # at 2 s spacing every sample follows a silence: the low-pass restarts, the peak decays
-    # over the gap, so the spike itself is the level
+    # at 2 s spacing every sample follows a silence: the low-pass restarts from rest each
+    # time, so not even the spike reaches the level
     spaced = fit_envelope(x, t=np.arange(len(x)) * 2.0)["levels"]["training"]
-    assert spaced["BucketCylPressureDiff"] > 80.0
+    assert spaced["BucketCylPressureDiff"] == 0.0
 
 
 def test_a_longer_sample_spacing_weighs_each_sample_more_in_the_low_pass() -> None:
@@ -743,13 +743,30 @@ def test_levels_flag_a_lasting_pressure_over_the_limit_not_a_short_spike() -> No
     assert 100.0 < last.value <= 101.0
 
 
-def test_after_a_silence_the_level_starts_from_the_first_sample() -> None:
-    """Over 1 s without samples the low-pass history is stale: it restarts at the sample."""
-    guard = OodGuard(hand_envelope())
+def test_after_a_silence_the_low_pass_starts_from_rest() -> None:
+    """Over 1 s without samples the low-pass history is stale: it restarts from 0, so a
+    pressure over the limit enters it as it would from standstill (0.2 s time constant)."""
+    guard = OodGuard(hand_envelope())  # boom level limit 100
     guard.step(0.0, sample())
-    states = [guard.step(1.5 + k * P, sample(BoomCylPressureDiff=150.0)) for k in range(7)]
-    assert [s.ood for s in states] == [False] * 5 + [True] * 2
-    assert states[5].check == "level" and states[5].value == 150.0
+    states = [guard.step(1.5 + k * P, sample(BoomCylPressureDiff=150.0)) for k in range(40)]
+    a = P / (0.2 + P)
+    filtered = [150.0 * (1.0 - (1.0 - a) ** k) for k in range(40)]  # sample 0 is the restart
+    first = next(k for k, f in enumerate(filtered) if f > 100.0)
+    assert first == 12
+    # enter_s (0.1 s: 5 samples) after the first sample over the limit
+    assert [s.ood for s in states] == [False] * (first + 5) + [True] * (40 - first - 5)
+    assert states[first + 5].check == "level"
+    assert states[first + 5].value == pytest.approx(filtered[first + 5], rel=1e-12)
+
+
+def test_a_first_sample_far_over_a_level_limit_is_not_a_level_by_itself() -> None:
+    """The guard's first sample does not set the level: a dig's peak when the gateway starts
+    is not seconds of it (the low-pass starts from rest)."""
+    guard = OodGuard(hand_envelope())  # boom level limit 100, range up to 250
+    state = guard.step(0.0, sample(BoomCylPressureDiff=240.0))
+    assert guard._tracker.level[guard._level_names.index("BoomCylPressureDiff")] == 0.0
+    states = [state] + [guard.step(k * P, sample()) for k in range(1, 100)]
+    assert not any(s.ood for s in states)
 
 
 def test_a_repeated_timestamp_is_not_time_going_back() -> None:
@@ -773,6 +790,13 @@ def test_reset_is_a_new_guard() -> None:
 def test_a_pressure_steadily_at_its_level_limit_is_inside() -> None:
     guard = OodGuard(hand_envelope())  # boom level limit 100
     assert not any(guard.step(k * P, sample(BoomCylPressureDiff=100.0)).ood for k in range(300))
+    # without a low-pass the level is exactly the limit from the first sample on
+    d = copy.deepcopy(hand_envelope().raw)
+    d["levels"]["prefilter_tau_s"] = 0.0
+    guard = OodGuard(InputEnvelope.from_dict(d))
+    states = [guard.step(k * P, sample(BoomCylPressureDiff=100.0)) for k in range(300)]
+    assert guard._tracker.level[guard._level_names.index("BoomCylPressureDiff")] == 100.0
+    assert not any(s.ood for s in states)
 
 
 def test_one_second_spacing_is_still_low_passed_and_a_longer_silence_restarts_it() -> None:
@@ -781,9 +805,9 @@ def test_one_second_spacing_is_still_low_passed_and_a_longer_silence_restarts_it
     t = np.arange(len(x)) * 1.0
     training = fit_envelope(x, t=t, config=EnvelopeConfig(level_tau_s=1e6))["levels"]["training"]
     assert training["BucketCylPressureDiff"] == pytest.approx(100.0 * 1.0 / 1.2, rel=1e-3)
-    t = np.arange(len(x)) * 1.0001
+    t = np.arange(len(x)) * 1.0001  # every sample after a silence: the low-pass from rest
     training = fit_envelope(x, t=t, config=EnvelopeConfig(level_tau_s=1e6))["levels"]["training"]
-    assert training["BucketCylPressureDiff"] == pytest.approx(100.0, rel=1e-3)
+    assert training["BucketCylPressureDiff"] == 0.0
 
 
 def test_over_a_silence_the_peak_decays_with_the_level_time_constant() -> None:
@@ -796,7 +820,9 @@ def test_over_a_silence_the_peak_decays_with_the_level_time_constant() -> None:
     # 2 s without samples, then the pressure is gone: the peak remembered, decayed over the gap
     state = guard.step(t + 2.0, sample())
     assert state.ood and state.check == "level"
-    assert state.value == pytest.approx(150.0 * math.exp(-(2.0 + P) / 60.0), rel=1e-9)
+    a = P / (0.2 + P)  # the low-pass from rest, 99 steps after the first sample
+    peak = 150.0 * (1.0 - (1.0 - a) ** 99)
+    assert state.value == pytest.approx(peak * math.exp(-(2.0 + P) / 60.0), rel=1e-9)
 
 
 def test_a_repeated_timestamp_adds_nothing_to_the_low_pass() -> None:
@@ -847,14 +873,16 @@ def test_without_a_low_pass_the_level_is_the_magnitude_and_a_repeated_timestamp_
 
 
 def test_between_samples_the_peak_decays_with_the_level_time_constant() -> None:
-    guard = OodGuard(hand_envelope())  # tau 60 s, boom limit 100
+    d = copy.deepcopy(hand_envelope().raw)  # tau 60 s, boom limit 100
+    d["levels"]["prefilter_tau_s"] = 0.0  # no low-pass: the first sample is the level
+    guard = OodGuard(InputEnvelope.from_dict(d))
     guard.step(0.0, sample(BoomCylPressureDiff=240.0))
     k, was_ood = 0, False
     while True:
         k += 1
         state = guard.step(k * P, sample())
         was_ood |= state.ood
-        if k == 500:  # 10 s on, the low-pass long settled at 0: the level is the peak, decayed
+        if k == 500:  # 10 s on: the level is the peak, decayed
             assert state.value == pytest.approx(240.0 * math.exp(-10.0 / 60.0), rel=1e-6)
         if was_ood and not state.ood:
             break
@@ -867,10 +895,12 @@ def test_between_samples_the_peak_decays_with_the_level_time_constant() -> None:
     ("signal", "value"), [("DriveCircuitPressureDiff", -250.0), ("BoomCylPressureDiff", 0.8)]
 )
 def test_evidence_counts_from_the_very_first_sample(signal, value) -> None:
-    """The first sample (or the first after a restart) is its own level, whatever its sign
-    and size: here over the drive's limit (200 bar, negative) or a boom limit of 0.5 bar."""
+    """Without a low-pass the first sample (or the first after a restart) is its own level,
+    whatever its sign and size: here over the drive's limit (200 bar, negative) or a boom
+    limit of 0.5 bar."""
     d = copy.deepcopy(hand_envelope().raw)
     d["levels"]["limit"]["BoomCylPressureDiff"] = 0.5
+    d["levels"]["prefilter_tau_s"] = 0.0
     guard = OodGuard(InputEnvelope.from_dict(d))
     states = [guard.step(k * P, sample(**{signal: value})) for k in range(7)]
     assert [s.ood for s in states] == [False] * 5 + [True] * 2

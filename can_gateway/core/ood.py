@@ -19,7 +19,11 @@ The envelope has three parts:
   trained envelope never shows more than its training peaks; the limit is
   `level_margin` (1.4) x the 99.9 % quantile of the level over the training
   samples. A machine whose pressures are 3x shows 3x its peaks within one
-  cycle and keeps the level above the limit for the following minute;
+  cycle and keeps the level above the limit for the following minute. At a
+  start, a clock going back or after 1 s without samples the low-pass starts
+  from rest (0), not at the sample: a first sample taken at a dig's peak is
+  not seconds of that pressure, so the level reads low for a few time
+  constants, never high (with no low-pass, prefilter 0, the level is the sample);
 - reference: quantiles (5..95 %) of each signal over working time, which
   `can-gateway calibrate` maps a machine's own quantiles onto.
 
@@ -349,11 +353,14 @@ class _LevelTracker:
         self.last_t = t
         filtered, level = self.filtered, self.level
         if last is None or not t >= last or t - last > self.GAP_S:
-            # Start (or time went back): the level is the sample. After a gap: the low-pass
-            # restarts and the peak decays over the gap.
+            # Start (or time went back), or after a gap: the low-pass has no history and
+            # starts from rest, so the sample it would start at (a dig's peak, say) cannot
+            # stand for seconds of it; it reads low for its first time constants, never high.
+            # Without a low-pass the level is the sample. The peak decays over the gap.
             decay = 0.0 if last is None or not t >= last else math.exp(-(t - last) / self.tau_s)
+            at_rest = self.prefilter_tau_s > 0.0
             for j, i in enumerate(self.index):
-                v = row[i]
+                v = 0.0 if at_rest else row[i]
                 filtered[j] = v
                 m = v if v >= 0.0 else -v
                 d = level[j] * decay
