@@ -72,6 +72,10 @@ def pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "unknown_share": float(cm[:, 3].sum() / n),
         "direct_loading_unloading": int(sum(r["direct_loading_unloading"] for r in rows)),
         "ood_share": float(np.mean([r["ood_share"] for r in rows])),
+        "worst_working_ood_share": max(
+            (r["working_ood_share"] for r in rows if r.get("working_ood_share") is not None),
+            default=None,
+        ),
         "regen_while_ood": int(sum(r["regen_while_ood"] for r in rows)),
         "supervised_not_worse_runs": int(sum(r["accuracy"] >= r["raw_accuracy"] for r in rows)),
         "events": pooled_events(rows),
@@ -120,6 +124,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=None, help="at most this many runs per set")
     parser.add_argument("--pressure-scale", type=float, default=3.0)
     parser.add_argument("--scale-runs", type=int, default=3)
+    parser.add_argument(
+        "--corner-runs",
+        type=int,
+        default=12,
+        help="also replay this many stress runs at the 'hi' corner of the documented ranges"
+        " (can_gateway/train/population.py corner_stress_runs; 0: none)",
+    )
     args = parser.parse_args(argv)
     from can_gateway.sim.splits import leave_out_split
 
@@ -131,17 +142,22 @@ def main(argv: list[str] | None = None) -> int:
         "in domain": list(split.in_domain[: plan.n_in_domain]),
         "out of domain": list(split.test),
     }
+    if args.corner_runs:
+        from can_gateway.train.population import corner_stress_runs
+
+        sets["stress: 'hi' corners, fastest carry"] = list(corner_stress_runs(args.corner_runs))
     work = args.work or Path(tempfile.mkdtemp(prefix="domain_eval-"))
     work.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     report: dict[str, Any] = {"model": args.model or "default", "sets": {}}
     for set_name, runs in sets.items():
         rows = []
+        tag = set_name.split(":")[0].replace(" ", "_")
         for i, run in enumerate(runs[: args.runs]):
             sim = run.simulate()
-            r = evaluate_run(sim, work, f"{set_name.replace(' ', '_')}{i:02d}", args.model)
+            r = evaluate_run(sim, work, f"{tag}{i:02d}", args.model)
             r["domain"] = run.domain.name
-            r["held_out"] = [list(p) for p in run.held_out]
+            r["held_out"] = [list(p) for p in getattr(run, "held_out", ())]
             rows.append(r)
             print(
                 f"{set_name} {i:02d} {run.domain.name}: raw {r['raw_accuracy']:.4f} sup {r['accuracy']:.4f} "
@@ -224,14 +240,15 @@ def write(path: Path, report: dict[str, Any]) -> None:
         "Each run written as a candump log (missing frames left out) and replayed through the real "
         "pipeline, as `can-gateway evaluate --log --labels` does (`tools/domain_eval.py`).",
         "",
-        "| set | runs | samples | raw | supervised | supervised >= raw (runs) | unknown | out_of_distribution | loading<->unloading sequences |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| set | runs | samples | raw | supervised | supervised >= raw (runs) | unknown | out_of_distribution | worst run: out_of_distribution of working samples | loading<->unloading sequences |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in report["sets"].items():
         p = s["pooled"]
         lines.append(
             f"| {name} | {p['runs']} | {p['samples']} | {_pct(p['raw_accuracy'])} | {_pct(p['accuracy'])} | "
             f"{p['supervised_not_worse_runs']}/{p['runs']} | {_pct(p['unknown_share'])} | {_pct(p['ood_share'])} | "
+            f"{_pct(p.get('worst_working_ood_share'))} | "
             f"{p['direct_loading_unloading']} |"
         )
     lines += [
