@@ -17,6 +17,7 @@ from can_gateway.sim.domains import (
     Domain,
 )
 from can_gateway.train.population import (
+    CONFIRM_STREAM,
     DOCUMENTED_POPULATION_ENVELOPE,
     FIT_STREAM,
     NEAR_SHARE,
@@ -103,6 +104,10 @@ def test_fit_and_test_runs_share_no_seed_with_each_other_or_the_study() -> None:
     corners = {(r.domain.machine_class, r.domain.sensors, r.domain.site) for r in fits if r.corner}
     assert len(corners) == 48 and all(r.corner == "hi" for r in fits if r.kind == "corner")
     assert seeds_of(FIT_STREAM, 3, set()) != seeds_of(TEST_STREAM, 3, set())
+    # the confirmation draw shares no seed with the first test draw either
+    confirm = guard_test_sets(study | set(fit_seeds), CONFIRM_STREAM)
+    confirm_seeds = {r.seed for _, runs in confirm.values() for r in runs if r.kind != "study"}
+    assert len(confirm_seeds) == len(test_seeds) and not confirm_seeds & (test_seeds | study)
 
 
 def test_the_stress_runs_take_the_sites_in_turn() -> None:

@@ -48,6 +48,7 @@ def evaluate_run(
     decisions = replay_decisions(log, settings, model)
     result = score(decisions, read_labels(truth))
     result["regen_while_ood"] = int(np.sum(decisions.ood & decisions.regen))
+    result["regen_decisions"] = int(decisions.regen.sum())
     result["ood_decisions"] = int(decisions.ood.sum())
     result["working_ood_share"] = _working_ood_share(sim, decisions)
     return result
@@ -213,6 +214,7 @@ def scaled_check(
                         "ood_share",
                         "working_ood_share",
                         "regen_while_ood",
+                        "regen_decisions",
                     )
                 },
                 "calibrate": done.stderr.strip().splitlines()[-1:] if done.returncode else "ok",
@@ -280,13 +282,14 @@ def write(path: Path, report: dict[str, Any]) -> None:
             "",
             f"Every pressure x{sc['factor']:g}:",
             "",
-            "| domain | OOD share of working samples (no calibration) | regen while OOD | accuracy without | accuracy after calibrate |",
-            "|---|---|---|---|---|",
+            "| domain | OOD share of working samples (no calibration) | regen while OOD | regen at all | accuracy without | accuracy after calibrate |",
+            "|---|---|---|---|---|---|",
         ]
         for r in sc["runs"]:
             w = r["with"]
             lines.append(
                 f"| {r['domain']} | {_pct(r['without']['working_ood_share'])} | {r['without']['regen_while_ood']} | "
+                f"{r['without'].get('regen_decisions', '-')} | "
                 f"{_pct(r['without']['accuracy'])} | {_pct(w['accuracy']) if w else r['calibrate']} |"
             )
     lines += ["", f"Wall time {report['wall_s']} s."]

@@ -15,7 +15,9 @@ whose seeds no fit run and no study run has:
   'lo' corners (the machine that reads lowest, x3).
 
 Shares are of working samples (core/ood.py working_mask). `--before` measures
-another sidecar on the same runs, for a side-by-side report.
+another sidecar on the same runs, for a side-by-side report (the reports/ ones:
+the sidecar before issue 28, `git show 9c8f458:models/crdnn_2bilstm_w25_domains.onnx.json`).
+`--test-stream 0x287e6` draws the confirmation seeds instead.
 
     python tools/population_envelope.py [--refit] [--before OLD.onnx.json] \\
         --out reports/guard_population.md
@@ -36,6 +38,8 @@ from can_gateway.core.ood import SIDECAR_KEY, InputEnvelope, OodGuard, working_m
 from can_gateway.core.signals import INPUT_SIGNALS
 from can_gateway.paths import default_model
 from can_gateway.train.population import (
+    CONFIRM_STREAM,
+    TEST_STREAM,
     PopulationRun,
     as_decoded,
     fit_runs,
@@ -111,7 +115,8 @@ def write(path: Path, report: dict[str, Any]) -> None:
         "",
         "Share of working samples (core/ood.py `working_mask`) decided out_of_distribution by the "
         "guard (core/ood.py `OodGuard`) on the signals as the gateway decodes them (DBC-clipped, "
-        "rounded). Test seeds are shared with no fit run and no study run. Upper rows: values "
+        f"rounded). Test seeds (stream {report['test_stream']:#x}) are shared with no fit run "
+        "and no study run. Upper rows: values "
         "inside the documented ranges (a false alarm: > 0.5 % of a run's working samples); "
         "lower rows: every pressure x3 (detection: >= 80 %).",
         "",
@@ -130,7 +135,7 @@ def write(path: Path, report: dict[str, Any]) -> None:
             lines.append(
                 f"- {name}, `{label}`: {r['run']}: {100 * r[label]['share']:.2f} % ({fired})"
             )
-    lines += ["", f"Wall time {report['wall_s']} s."]
+    lines += ["", f"`{report['command']}`; wall time {report['wall_s']} s."]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -140,6 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--refit", action="store_true", help="fit the envelope and write it first")
     parser.add_argument("--before", type=Path, default=None, help="another sidecar to compare")
     parser.add_argument("--out", type=Path, default=Path("reports/guard_population.md"))
+    parser.add_argument(
+        "--test-stream",
+        type=lambda v: int(v, 0),
+        default=TEST_STREAM,
+        help=f"seed stream of the test runs (default {TEST_STREAM:#x}; {CONFIRM_STREAM:#x}: the"
+        " confirmation draw)",
+    )
     args = parser.parse_args(argv)
     started = time.perf_counter()
     try:
@@ -162,8 +174,19 @@ def main(argv: list[str] | None = None) -> int:
         labels["before"] = before[SIDECAR_KEY]["fitted_on"]["source"]
     envelopes["now"] = InputEnvelope.from_dict(sidecar[SIDECAR_KEY])
     labels["now"] = sidecar[SIDECAR_KEY]["fitted_on"]["source"]
-    sets = guard_test_sets(avoid | {r.seed for r in fits})
-    report = {"sidecar": str(args.sidecar), "envelopes": labels, "sets": measure(envelopes, sets)}
+    sets = guard_test_sets(avoid | {r.seed for r in fits}, args.test_stream)
+    command = [
+        "python",
+        "tools/population_envelope.py",
+        *(argv if argv is not None else sys.argv[1:]),
+    ]
+    report = {
+        "command": " ".join(command),
+        "sidecar": str(args.sidecar),
+        "test_stream": args.test_stream,
+        "envelopes": labels,
+        "sets": measure(envelopes, sets),
+    }
     report["wall_s"] = round(time.perf_counter() - started, 1)
     write(args.out, report)
     print(f"wrote {args.out}", file=sys.stderr)

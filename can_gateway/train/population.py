@@ -4,7 +4,8 @@ Issue 28: the shipped model's input envelope was fitted on its 38 training runs,
 so a machine at the edge of the documented ranges (sim/domains.py: a circuit's
 pressure level 1.25 x its class nominal, a series sensor reading 8 % high,
 heavy wet material) left it: a 14 t machine with typical sensors at those edges
-was 5.5 % out_of_distribution, the figure seen on outside machines. What
+was 4.8-13.3 % out_of_distribution (fastest carry, four sites), the figure seen on
+outside machines. What
 belongs here: the population (`fit_runs`: random domains over every value of
 every axis, plus the corners of the documented ranges), the corner draws
 (`corner_draws`), the signals as the gateway decodes them (`as_decoded`) and
@@ -15,9 +16,10 @@ the test runs of tools/population_envelope.py never share a seed with a fit run.
 A corner is the simulator's own draw (domains.draw_machine, draw_sensors) with
 every uniform range at the end that makes readings highest ("hi": heaviest
 machine of its class, highest pressure levels, biggest bucket for its rated
-density, highest sensor gain and offset) or lowest ("lo"). The simulator is
-not changed: its draw functions are handed a generator that answers
-`uniform(lo, hi)` with an end of the range.
+density, highest sensor gain and offset) or lowest ("lo"), or drawn within a
+tenth of the range from it ("near-hi", "near-lo"). The simulator is not
+changed: its draw functions are handed a generator that answers
+`uniform(lo, hi)` with an end of the range (or a draw near it).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from can_gateway.sim.domains import (
 
 FIT_STREAM = 0x28F17  # seeds of the runs the envelope is fitted on
 TEST_STREAM = 0x287E5  # seeds of the runs it is tested on (tools/population_envelope.py)
+CONFIRM_STREAM = 0x287E6  # a second test draw, looked at only after the choice below
 CYCLES = 20  # work units per run, as the study's runs
 N_RANDOM_FIT = 150  # random-domain runs in the fit
 N_RANDOM_TEST = 60  # random-domain test runs
@@ -57,8 +60,8 @@ FASTEST_CARRY = (("aggressive", "smooth_fast"), ("y", "v_pattern", "short_carry"
 # highest of a held-out run near the corner was 1.011 x it). The peak decays over 600 s,
 # not 60 s, to hold a 3x machine over its unloaded legs: the decay never moves the highest
 # level of a machine inside, so it costs nothing there. Ranges: the population's extremes
-# + 10 % of the span. Chosen on the fit runs' levels against 3x test runs (prefilter 3-12 s,
-# margin 1.05-1.15, decay 60-600 s); measured on fresh seeds in reports/guard_population.md.
+# + 10 % of the span. Chosen on TEST_STREAM's runs (a grid: prefilter 3-12 s, margin
+# 1.05-1.15, decay 60-600 s), then confirmed on CONFIRM_STREAM's (reports/guard_population*.md).
 DOCUMENTED_POPULATION_ENVELOPE = EnvelopeConfig(
     range_quantiles=(0.0, 1.0),
     range_margin_share=0.1,
@@ -182,10 +185,13 @@ def fit_runs(avoid: set[int] | None = None) -> list[PopulationRun]:
     return runs
 
 
-def guard_test_sets(avoid: set[int] | None = None) -> dict[str, tuple[float, list[PopulationRun]]]:
+def guard_test_sets(
+    avoid: set[int] | None = None, stream: int = TEST_STREAM
+) -> dict[str, tuple[float, list[PopulationRun]]]:
     """The guard's test runs (tools/population_envelope.py): name -> (pressure scale, runs).
 
-    Seeds from TEST_STREAM, none in `avoid` (default: the study's and the fit runs')."""
+    Seeds from `stream`, none in `avoid` (default: the study's and the fit runs'); the
+    study's test runs are the same whatever the stream."""
     from can_gateway.train.leave_out import Plan, split_of
 
     if avoid is None:
@@ -194,8 +200,8 @@ def guard_test_sets(avoid: set[int] | None = None) -> dict[str, tuple[float, lis
 
     fast = corner_domains(*FASTEST_CARRY)
     plain = corner_domains()
-    seeds = iter(seeds_of(TEST_STREAM, 2 * len(fast) + len(plain) + N_RANDOM_TEST, avoid))
-    rng = np.random.default_rng(np.random.SeedSequence([TEST_STREAM, 2]))
+    seeds = iter(seeds_of(stream, 2 * len(fast) + len(plain) + N_RANDOM_TEST, avoid))
+    rng = np.random.default_rng(np.random.SeedSequence([stream, 2]))
     randoms = [
         PopulationRun("random", random_domain(rng), next(seeds)) for _ in range(N_RANDOM_TEST)
     ]
