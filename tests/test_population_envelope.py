@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import importlib
+import json
 
 import numpy as np
 import pytest
 
+from can_gateway.core.ood import SIDECAR_KEY, InputEnvelope, OodGuard, working_mask
 from can_gateway.core.signals import INPUT_SIGNALS
+from can_gateway.paths import default_model
 from can_gateway.sim.domains import (
     MACHINE_CLASSES,
     PAYLOAD_SHARE,
@@ -148,3 +151,47 @@ def test_the_population_envelope_says_how_it_was_fitted() -> None:
     # quantile 1: the limit is the margin over the highest level of the runs
     for name, limit in env["levels"]["limit"].items():
         assert limit == pytest.approx(1.05 * env["levels"]["training"][name], abs=1e-3)
+
+
+def _shipped_guard() -> InputEnvelope:
+    sidecar = json.loads(default_model().with_suffix(".onnx.json").read_text())
+    return InputEnvelope.from_dict(sidecar[SIDECAR_KEY])
+
+
+def test_the_shipped_envelope_is_the_documented_populations() -> None:
+    env = _shipped_guard()
+    assert env.raw["fitted_on"]["source"].startswith("documented population")
+    assert env.level_tau_s == DOCUMENTED_POPULATION_ENVELOPE.level_tau_s
+    assert env.level_prefilter_tau_s == DOCUMENTED_POPULATION_ENVELOPE.level_prefilter_tau_s
+
+
+def _share(env: InputEnvelope, x: np.ndarray, t: np.ndarray) -> float:
+    guard = OodGuard(env)
+    ood = np.array(
+        [guard.step(ti, row).ood for ti, row in zip(t.tolist(), x.tolist(), strict=True)]
+    )
+    return float(ood[working_mask(x)].mean())
+
+
+def test_the_shipped_guard_passes_a_hi_corner_machine_and_flags_it_read_3x() -> None:
+    """A 14 t machine with series sensors at the top of every documented range (the kind of
+    machine the envelope of the 38 training runs called foreign) is inside; x3 it is not."""
+    run = PopulationRun(
+        "corner",
+        Domain(
+            machine_class="medium",
+            sensors="typical",
+            site="gravel",
+            drivers=("aggressive", "smooth_fast"),
+            variants=("y", "long_carry"),
+        ),
+        seeds_of(TEST_STREAM, 1, study_seeds())[0],
+        "hi",
+        cycles=8,
+    )
+    sim = run.simulate()
+    env = _shipped_guard()
+    assert _share(env, as_decoded(sim.signals), sim.t) <= 0.005
+    x = np.array(sim.signals)
+    x[:, PRESSURES] *= 3.0
+    assert _share(env, as_decoded(x), sim.t) >= 0.8

@@ -131,6 +131,15 @@ def _by_axis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {k: pooled(v) for k, v in sorted(groups.items())}
 
 
+def _shipped_envelope() -> dict[str, Any]:
+    """The shipped model's envelope: the documented population's, not its training runs'
+    (issue 28: a machine at the edge of the documented ranges left the envelope of 38 runs);
+    can_gateway/train/population.py."""
+    from can_gateway.train.population import population_envelope
+
+    return population_envelope()
+
+
 def split_of(plan: Plan) -> Any:
     """The plan's leave-out split (sim/splits.py; deterministic in the plan's seed)."""
     from can_gateway.sim.splits import leave_out_split
@@ -176,7 +185,9 @@ def _save(
     metrics: dict[str, Any],
     train: Sequence[NamedRecording],
     source: str,
+    input_envelope: dict[str, Any] | None = None,
 ) -> Path:
+    """Save a stage's checkpoint with `input_envelope` (default: that of its training runs)."""
     from can_gateway.train.export import save_checkpoint
     from can_gateway.train.models import ModelConfig
 
@@ -187,7 +198,7 @@ def _save(
         model.spec,
         training,
         metrics,
-        input_envelope=training_envelope(train, source),
+        input_envelope=input_envelope or training_envelope(train, source),
     )
 
 
@@ -265,7 +276,8 @@ def finish(
     refit_envelope: bool = False,
 ) -> dict[str, Any]:
     """Export a stage's checkpoint (ship or study) as models/NAME, adding the input envelope
-    of its training runs if the checkpoint predates it."""
+    if the checkpoint predates it (or `refit_envelope`): the study's of its training runs,
+    the ship stage's of the documented population (_shipped_envelope)."""
     import torch
 
     from can_gateway.train.export import export_bundle
@@ -275,16 +287,11 @@ def finish(
     ckpt_path = runs_dir / f"{stage}.ckpt"
     ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     if refit_envelope or not ckpt.get("input_envelope"):
-        split = split_of(plan)
-        train_all = _recordings(split.train, "train")
-        train = train_all[: -plan.n_val]
-        source = "study training domains"
         if stage == "ship":
-            used = {int(r.domain["seed"]) for r in train_all}
-            extra = _recordings(ship_runs(plan, used)[: plan.ship_runs], "all")
-            train = train + extra[:-2]
-            source = "study domains + every-value runs"
-        ckpt["input_envelope"] = training_envelope(train, source)
+            ckpt["input_envelope"] = _shipped_envelope()
+        else:
+            train = _recordings(split_of(plan).train, "train")[: -plan.n_val]
+            ckpt["input_envelope"] = training_envelope(train, "study training domains")
         torch.save(ckpt, ckpt_path)
     models_dir.mkdir(
         parents=True, exist_ok=True
@@ -329,6 +336,7 @@ def run_ship(
         metrics,
         train,
         "study domains + every-value runs",
+        _shipped_envelope(),
     )
     return {
         "checkpoint": str(ckpt),
