@@ -76,6 +76,8 @@ nav:
       - "Report: default model replayed as logs": reports/domains_replay_default.md
       - "Report: crdnn_stream leave-domains-out": reports/domains_crdnn_stream.md
       - "Report: windowed vs streaming": reports/domains_compare.md
+      - "Report: input-envelope guard on the documented population": reports/guard_population.md
+      - "Report: the same, confirmation draw": reports/guard_population_confirm.md
   - Regeneration: regeneration.md
   - Safety and reliability: safety.md
   - Performance: performance.md
