@@ -62,6 +62,7 @@ from can_gateway.train.dataset import WindowSet, split_cycles
 from can_gateway.train.fit import (
     CLASS_WEIGHTS,
     TrainConfig,
+    TrainResult,
     predict_proba,
     train_model,
     validation_cost,
@@ -195,14 +196,19 @@ def _prepare(logs: Sequence[LabelledLog], filter_tau_s: float) -> list[_Prepared
     out = []
     offset = 0
     for lg in logs:
-        s = lg.samples
-        filtered = np.full(s.signals.shape, np.nan)
-        runs = sample_runs(s.t, s.valid)
-        for a, b in runs:  # the filter restarts with each run, as the gateway's after a reset
-            filtered[a:b] = filtered_inputs(s.signals[a:b], filter_tau_s)
+        filtered, runs = _filtered_runs(lg.samples, filter_tau_s)
         out.append(_Prepared(lg, filtered, runs, lg.cycle + offset))
         offset += lg.cycles
     return out
+
+
+def _filtered_runs(s: LogSamples, filter_tau_s: float) -> tuple[FloatArray, list[tuple[int, int]]]:
+    """The filtered inputs (NaN outside runs) and the runs of one log's samples."""
+    filtered = np.full(s.signals.shape, np.nan)
+    runs = sample_runs(s.t, s.valid)
+    for a, b in runs:  # the filter restarts with each run, as the gateway's after a reset
+        filtered[a:b] = filtered_inputs(s.signals[a:b], filter_tau_s)
+    return filtered, runs
 
 
 @dataclass(frozen=True)
@@ -502,26 +508,31 @@ def _log_record(p: _Prepared, val: frozenset[int]) -> dict[str, Any]:
     }
 
 
-def adapt(
-    logs: Sequence[tuple[str | Path, str | Path]],
+@dataclass
+class _Fit:
+    """One training run's model and what the report says about it."""
+
+    model: nn.Module
+    spec: FeatureSpec
+    prepared: list[_Prepared]
+    split: CycleSplit
+    refit: bool
+    train: _Windows
+    val: _Windows
+    tcfg: TrainConfig
+    result: TrainResult
+    best_epoch: int
+    initial: dict[str, Any]
+    scores: dict[str, Any]
+
+
+def _fit(
+    labelled: Sequence[LabelledLog],
     start: StartingPoint,
     options: AdaptOptions,
-    settings: Settings | None = None,
-    say: Callable[[str], None] = lambda _: None,
-) -> dict[str, Any]:
-    """Train a model on `logs` ((log, labels) pairs) from `start`; export it; return the report."""
-    from can_gateway.model import load_model_bundle
-    from can_gateway.train.export import export_bundle, save_checkpoint
-
-    if not logs:
-        raise AdaptError("no logs given")
-    if options.normaliser not in NORMALISER_CHOICES:
-        raise AdaptError(f"normaliser must be one of {', '.join(NORMALISER_CHOICES)}")
-    wall0, cpu0 = time.perf_counter(), time.process_time()
-    labelled = []
-    for log, labels in logs:
-        say(f"reading {log} with labels {labels}")
-        labelled.append(read_labelled_log(log, labels, settings))
+    say: Callable[[str], None],
+) -> _Fit:
+    """Split, windows, training from `start` and the validation figures of one run."""
     spec = start.spec
     prepared = _prepare(labelled, spec.filter_tau_s)
     all_cycles = np.concatenate([p.cycle[p.source.usable] for p in prepared])
@@ -586,6 +597,36 @@ def adapt(
         model = before  # no epoch beat the starting point on validation
         best_epoch = 0
     scores = validation_scores(model, prepared, spec, split.validation)
+    return _Fit(
+        model, spec, prepared, split, refit, train, val, tcfg, result, best_epoch, initial, scores
+    )
+
+
+def adapt(
+    logs: Sequence[tuple[str | Path, str | Path]],
+    start: StartingPoint,
+    options: AdaptOptions,
+    settings: Settings | None = None,
+    say: Callable[[str], None] = lambda _: None,
+) -> dict[str, Any]:
+    """Train a model on `logs` ((log, labels) pairs) from `start`; export it; return the report."""
+    from can_gateway.model import load_model_bundle
+    from can_gateway.train.export import export_bundle, save_checkpoint
+
+    if not logs:
+        raise AdaptError("no logs given")
+    if options.normaliser not in NORMALISER_CHOICES:
+        raise AdaptError(f"normaliser must be one of {', '.join(NORMALISER_CHOICES)}")
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    labelled = []
+    for log, labels in logs:
+        say(f"reading {log} with labels {labels}")
+        labelled.append(read_labelled_log(log, labels, settings))
+    fit = _fit(labelled, start, options, say)
+    prepared, split, spec, tcfg, result = fit.prepared, fit.split, fit.spec, fit.tcfg, fit.result
+    model, best_epoch, initial, scores = fit.model, fit.best_epoch, fit.initial, fit.scores
+    refit, fine_tune = fit.refit, start.state is not None
+    train, val = fit.train, fit.val
     records = [_log_record(p, split.validation) for p in prepared]
     usable_train = np.concatenate(
         [p.source.labels[p.source.usable & np.isin(p.cycle, list(split.train))] for p in prepared]
