@@ -13,10 +13,12 @@ from typing import Any
 from can_gateway.cli import add_out_argument
 
 HELP = (
-    "fine-tune a shipped model (or train a new one) on your labelled logs; writes "
+    "fine-tune a shipped model (or train a new one) on your logs, labelled or not; writes "
     "DIR/NAME.onnx + sidecar for --model (needs the train extra)"
 )
 ARCHS = ("crdnn_2lstm", "crdnn_1lstm", "crdnn_2bilstm", "dnn")
+DEFAULT_ROUNDS = 1
+NO_LABELS = "-"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,10 +31,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--labels",
-        type=Path,
         action="append",
-        required=True,
-        help="the labels CSV of the --log in the same position (t,phase rows or start,end,phase)",
+        help="the labels CSV of the --log in the same position (t,phase rows or start,end,phase); "
+        "'-' for a log without labels. No --labels at all: every log is pseudo-labelled where "
+        "the rule labeller and the starting model agree confidently",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=DEFAULT_ROUNDS,
+        help="logs without labels: label and train this many times, each round judged by the "
+        f"model of the round before (default {DEFAULT_ROUNDS})",
     )
     add_out_argument(parser, "directory for the model")
     start = parser.add_mutually_exclusive_group()
@@ -81,9 +90,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from can_gateway.cli import CliError
 
-    if len(args.log) != len(args.labels):
+    labels: list[Path | None]
+    if args.labels is None:
+        labels = [None] * len(args.log)
+    elif len(args.log) != len(args.labels):
         raise CliError(
-            f"{len(args.log)} --log but {len(args.labels)} --labels: give one labels file per log"
+            f"{len(args.log)} --log but {len(args.labels)} --labels: give one labels file per "
+            f"log ('{NO_LABELS}' for a log without labels), or no --labels at all"
+        )
+    else:
+        labels = [None if lab == NO_LABELS else Path(lab) for lab in args.labels]
+    if args.rounds < 1:
+        raise CliError("--rounds must be >= 1")
+    if args.scratch and any(lab is None for lab in labels):
+        raise CliError(
+            "--scratch needs labels for every log: a log without labels is labelled where the "
+            "rule labeller and the model being fine-tuned agree"
         )
     if not args.scratch and (args.arch is not None or args.window is not None):
         raise CliError("--arch and --window choose a new model: use them with --scratch")
@@ -125,8 +147,9 @@ def run(args: argparse.Namespace) -> int:
             threads=args.threads,
             augment_gain=args.augment_gain,
             progress=not args.quiet,
+            rounds=args.rounds,
         )
-        report = adapt(list(zip(args.log, args.labels, strict=True)), start, options, settings, say)
+        report = adapt(list(zip(args.log, labels, strict=True)), start, options, settings, say)
     except AdaptError as exc:
         raise CliError(str(exc)) from None
     print_report(report)
@@ -145,6 +168,15 @@ def print_report(r: dict[str, Any]) -> None:
         print(
             f"  log {lg['file']}: {lg['samples']} samples, {lg['cycles']} cycles, "
             f"{lg['invalid_samples']} invalid and {lg['unlabelled_samples']} unlabelled not trained on"
+        )
+        if lg.get("pseudo_labels"):
+            print_pseudo(lg["pseudo_labels"])
+    for rd in r.get("pseudo_label_rounds") or ():
+        kept = sum(rd["kept"].values())
+        print(
+            f"pseudo-labels round {rd['round']} (judged by {rd['judged_by']}): {kept} samples "
+            f"kept; validation accuracy {100 * rd['validation_accuracy']:.2f} % "
+            f"(validated on {r['validation_labels']})"
         )
     c, spc = r["cycles"], r["samples_per_class"]
     print(f"cycles: {c['train']} train, {c['validation']} validation (whole cycles)")
@@ -166,3 +198,20 @@ def print_report(r: dict[str, Any]) -> None:
     )
     print(f"time: {r['cpu_s']:.0f} CPU s, {r['wall_s']:.0f} s wall")
     print(f"report: {Path(r['model']).parent / 'adapt_report.json'}")
+
+
+def print_pseudo(p: dict[str, Any]) -> None:
+    """How a log's pseudo-labels were judged: kept per class, left out per reason."""
+    kept = ", ".join(f"{k} {v}" for k, v in p["kept_per_class"].items())
+    agree = p["rule_model_agreement"]
+    print(
+        f"    pseudo-labels (last round): {p['kept']} of {p['samples']} samples kept ({kept}); "
+        f"rule labeller and model agree on {100 * agree:.1f} % of decided samples"
+        if agree is not None
+        else f"    pseudo-labels: {p['kept']} of {p['samples']} samples kept ({kept})"
+    )
+    for reason, per in p["left_out_per_reason"].items():
+        total = sum(per.values())
+        if total:
+            parts = ", ".join(f"{k} {v}" for k, v in per.items() if v)
+            print(f"      left out, {reason}: {total} ({parts}; by the rule labeller's phase)")

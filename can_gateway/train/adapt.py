@@ -43,7 +43,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +56,7 @@ from can_gateway.analysis.labels import UNLABELLED, LabelsError, read_labels
 from can_gateway.analysis.samples import LogSamples, LogSamplesError, read_log_samples
 from can_gateway.config import Settings
 from can_gateway.core.features import FeatureSpec, Normaliser, filtered_inputs, make_windows
-from can_gateway.core.signals import CLASS_NAMES, INPUT_SIGNALS, SAMPLE_PERIOD_S
+from can_gateway.core.signals import CLASS_NAMES, INPUT_SIGNALS, SAMPLE_PERIOD_S, Phase
 from can_gateway.core.supervisor import PhaseSupervisor
 from can_gateway.train.dataset import WindowSet, split_cycles
 from can_gateway.train.fit import (
@@ -68,6 +68,7 @@ from can_gateway.train.fit import (
     validation_cost,
 )
 from can_gateway.train.models import ModelConfig, build_model
+from can_gateway.train.pseudo import SelectionRules, select_pseudo_labels
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -89,13 +90,15 @@ class LabelledLog:
     """One log as the gateway's samples, with a label and a cycle index per sample."""
 
     log: Path
-    labels_path: Path
+    labels_path: Path | None  # None: pseudo-labels (train/pseudo.py), no labels file
     samples: LogSamples
     labels: IntArray  # class index per sample, UNLABELLED where no label covers it
     cycle: IntArray  # cycle index per sample, from 0 within this log
     log_sha256: str
     log_bytes: int
-    labels_sha256: str
+    labels_sha256: str | None
+    pseudo: dict[str, Any] | None = None  # how the pseudo-labels were judged (summary)
+    rule_labels: IntArray | None = None  # pseudo-labels: the rule labeller's, every sample
 
     @property
     def usable(self) -> npt.NDArray[np.bool_]:
@@ -180,6 +183,100 @@ def read_labelled_log(
         log_bytes=log_p.stat().st_size,
         labels_sha256=_sha256(labels_p),
     )
+
+
+@dataclass(frozen=True)
+class UnlabelledLog:
+    """A log given without labels: its samples and the rule labeller's phases (pseudo-labels
+    are these where the model agrees, train/pseudo.py)."""
+
+    log: Path
+    samples: LogSamples
+    rule: IntArray  # the rule labeller's class per sample (core/labeller.py)
+    log_sha256: str
+    log_bytes: int
+
+    def pseudo_labelled(
+        self, model: nn.Module, spec: FeatureSpec, rules: SelectionRules
+    ) -> LabelledLog:
+        """The log with the samples `model` (after the supervisor) and the rules agree on."""
+        phase, confidence = model_decisions(model, self.samples, spec)
+        chosen = select_pseudo_labels(self.rule, phase, confidence, self.samples.valid, rules)
+        summary = chosen.summary()
+        if summary["kept"] == 0:
+            raise AdaptError(
+                f"{self.log}: no sample kept as a pseudo-label (the rule labeller and the model "
+                f"agree on {_share(summary['rule_model_agreement'])} of the decided samples, "
+                "none confidently): label this log by hand (--labels)"
+            )
+        return LabelledLog(
+            log=self.log,
+            labels_path=None,
+            samples=self.samples,
+            labels=chosen.labels,
+            cycle=cycle_index(self.rule),  # the cycles of the whole log, doubtful spans too
+            log_sha256=self.log_sha256,
+            log_bytes=self.log_bytes,
+            labels_sha256=None,
+            pseudo=summary,
+            rule_labels=self.rule,
+        )
+
+
+def _share(x: float | None) -> str:
+    return "no" if x is None else f"{100 * x:.1f} %"
+
+
+def read_unlabelled_log(log: str | Path, settings: Settings | None = None) -> UnlabelledLog:
+    """The log's samples and its rule labels; AdaptError (one line) on anything unusable.
+
+    Reads the log only: whatever lies beside it (a truth.csv, labels) is never opened."""
+    from can_gateway.core.labeller import label_samples
+
+    log_p = Path(log)
+    try:
+        samples = read_log_samples(log_p, settings)
+    except LogSamplesError as exc:
+        raise AdaptError(str(exc)) from None
+    if len(samples) == 0 or not samples.valid.any():
+        raise AdaptError(
+            f"{log_p}: {samples.frames} frames but no valid 50 Hz sample of the machine's "
+            "signals (another bus, or a signal mapping that needs --config?)"
+        )
+    rule = label_samples(samples.signals, samples.valid).phase
+    cycles = int(cycle_index(rule).max()) + 1
+    dumps = int(
+        np.sum((rule[1:] == UNLOADING) & (rule[:-1] != UNLOADING)) + (rule[:1] == UNLOADING).sum()
+    )
+    if dumps == 0 or not np.any(rule == LOADING):
+        raise AdaptError(
+            f"{log_p}: the rule labeller finds no Y cycle in it ({cycles} cycle(s), {dumps} "
+            "dumps): adapt without labels needs a log of the machine loading and unloading"
+        )
+    return UnlabelledLog(log_p, samples, rule, _sha256(log_p), log_p.stat().st_size)
+
+
+def model_decisions(
+    model: nn.Module, samples: LogSamples, spec: FeatureSpec
+) -> tuple[IntArray, FloatArray]:
+    """Per sample: `model`'s phase after the phase supervisor (Phase.UNKNOWN's value where it
+    decides nothing: invalid inputs, the window filling, the look-ahead's last samples of a run)
+    and the supervisor's belief in it. Each run is decided from a fresh start, as the gateway
+    after a reset."""
+    w, la = spec.window, spec.lookahead
+    filtered, runs = _filtered_runs(samples, spec.filter_tau_s)
+    phase = np.full(len(samples), int(Phase.UNKNOWN), dtype=np.int64)
+    confidence = np.zeros(len(samples))
+    for a, b in runs:
+        if b - a < w:
+            continue
+        x = make_windows(spec.normaliser.apply(filtered[a:b]), w)
+        probs = predict_proba(model, np.asarray(x, dtype=np.float32))
+        target = np.arange(a + w - 1, b) - la
+        decided = PhaseSupervisor().decide_sequence(samples.t[target], probs.tolist())
+        phase[target] = [int(d.phase) for d in decided]
+        confidence[target] = [d.confidence for d in decided]
+    return phase, confidence
 
 
 @dataclass(frozen=True)
@@ -427,6 +524,11 @@ class AdaptOptions:
     threads: int = 1
     augment_gain: float = 1.3  # > 1: scale each training window's analogue signals by up to this
     progress: bool = True
+    # Logs without labels: pseudo-labels (train/pseudo.py) from the starting model, then
+    # `rounds - 1` times again from the model adapted in the round before.
+    rounds: int = 1
+    selection: SelectionRules = field(default_factory=SelectionRules)
+    validate_on_rule: bool = True  # pseudo-labels: validate on the rule labeller's labels
 
 
 def validation_scores(
@@ -495,8 +597,9 @@ def _log_record(p: _Prepared, val: frozenset[int]) -> dict[str, Any]:
         "file": lg.log.name,
         "sha256": lg.log_sha256,
         "bytes": lg.log_bytes,
-        "labels_file": lg.labels_path.name,
+        "labels_file": lg.labels_path.name if lg.labels_path is not None else None,
         "labels_sha256": lg.labels_sha256,
+        "pseudo_labels": lg.pseudo,
         "span_s": [round(float(s.t[0]), 6), round(float(s.t[-1]), 6)],
         "samples": len(s),
         "invalid_samples": int((~s.valid).sum()),
@@ -545,7 +648,13 @@ def _fit(
         )
         spec = replace(spec, normaliser=Normaliser.fit(fit_rows))
     train = _windows(prepared, spec, split.train)
-    val = _windows(prepared, spec, split.validation)
+    val_prepared = [
+        replace(p, source=replace(p.source, labels=p.source.rule_labels))
+        if options.validate_on_rule and p.source.rule_labels is not None
+        else p
+        for p in prepared
+    ]
+    val = _windows(val_prepared, spec, split.validation)
     if len(train.set) == 0 or len(val.set) == 0:
         raise AdaptError(
             f"too few windows of {spec.window} samples inside labelled cycles "
@@ -574,7 +683,7 @@ def _fit(
         before.load_state_dict(start.state)
         initial = {
             "val_cost": validation_cost(before, val.set, tcfg.class_weights, tcfg.val_stride),
-            **validation_scores(before, prepared, spec, split.validation),
+            **validation_scores(before, val_prepared, spec, split.validation),
         }
         say(
             f"before training: validation accuracy {100 * initial['accuracy']:.2f} % "
@@ -596,20 +705,28 @@ def _fit(
     if fine_tune and not best_cost < initial["val_cost"]:
         model = before  # no epoch beat the starting point on validation
         best_epoch = 0
-    scores = validation_scores(model, prepared, spec, split.validation)
+    scores = validation_scores(model, val_prepared, spec, split.validation)
     return _Fit(
         model, spec, prepared, split, refit, train, val, tcfg, result, best_epoch, initial, scores
     )
 
 
+def _validation_labels(pseudo: bool, on_rule: bool) -> str:
+    if not pseudo:
+        return "the labels files"
+    where = "the rule labeller's" if on_rule else "the pseudo-labels"
+    return f"the labels files; for a log without, {where}"
+
+
 def adapt(
-    logs: Sequence[tuple[str | Path, str | Path]],
+    logs: Sequence[tuple[str | Path, str | Path | None]],
     start: StartingPoint,
     options: AdaptOptions,
     settings: Settings | None = None,
     say: Callable[[str], None] = lambda _: None,
 ) -> dict[str, Any]:
-    """Train a model on `logs` ((log, labels) pairs) from `start`; export it; return the report."""
+    """Train a model on `logs` ((log, labels) pairs; labels None: pseudo-labels) from `start`;
+    export it; return the report."""
     from can_gateway.model import load_model_bundle
     from can_gateway.train.export import export_bundle, save_checkpoint
 
@@ -617,12 +734,51 @@ def adapt(
         raise AdaptError("no logs given")
     if options.normaliser not in NORMALISER_CHOICES:
         raise AdaptError(f"normaliser must be one of {', '.join(NORMALISER_CHOICES)}")
+    if options.rounds < 1:
+        raise AdaptError("rounds must be >= 1")
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    labelled = []
+    given: list[LabelledLog | UnlabelledLog] = []
     for log, labels in logs:
-        say(f"reading {log} with labels {labels}")
-        labelled.append(read_labelled_log(log, labels, settings))
-    fit = _fit(labelled, start, options, say)
+        if labels is None:
+            say(f"reading {log} (no labels: pseudo-labels)")
+            given.append(read_unlabelled_log(log, settings))
+        else:
+            say(f"reading {log} with labels {labels}")
+            given.append(read_labelled_log(log, labels, settings))
+    pseudo = any(isinstance(g, UnlabelledLog) for g in given)
+    if pseudo and start.state is None:
+        raise AdaptError(
+            "a log without labels is labelled where the rule labeller and a model agree: "
+            "fine-tune a model (no --scratch), or give --labels for every log"
+        )
+    judge = build_model(start.model_config)
+    if start.state is not None:
+        judge.load_state_dict(start.state)
+    judge_spec = start.spec
+    rounds: list[dict[str, Any]] = []
+    for k in range(options.rounds if pseudo else 1):
+        labelled = [
+            g.pseudo_labelled(judge, judge_spec, options.selection)
+            if isinstance(g, UnlabelledLog)
+            else g
+            for g in given
+        ]
+        if pseudo:
+            kept = sum(lg.pseudo["kept"] for lg in labelled if lg.pseudo is not None)
+            say(f"round {k + 1}: {kept} samples kept as pseudo-labels")
+        fit = _fit(labelled, start, options, say)
+        if pseudo:
+            rounds.append(
+                {
+                    "round": k + 1,
+                    "judged_by": "the starting model" if k == 0 else f"round {k}'s model",
+                    "kept": {
+                        lg.log.name: lg.pseudo["kept"] for lg in labelled if lg.pseudo is not None
+                    },
+                    "validation_accuracy": fit.scores["accuracy"],
+                }
+            )
+        judge, judge_spec = fit.model, fit.spec
     prepared, split, spec, tcfg, result = fit.prepared, fit.split, fit.spec, fit.tcfg, fit.result
     model, best_epoch, initial, scores = fit.model, fit.best_epoch, fit.initial, fit.scores
     refit, fine_tune = fit.refit, start.state is not None
@@ -638,7 +794,10 @@ def adapt(
         ]
     )
     data = {
-        "source": "can-gateway adapt: the integrator's labelled logs (read as replay reads them)",
+        "source": (
+            "can-gateway adapt: the integrator's logs (read as replay reads them), "
+            + ("labels files and pseudo-labels" if pseudo else "labels files")
+        ),
         "logs": records,
         "cycles": {"train": len(split.train), "validation": len(split.validation)},
         "split": f"by whole cycle, {options.val_fraction:.0%} validation, seed {options.seed}",
@@ -688,6 +847,9 @@ def adapt(
         "learning_rate": tcfg.lr,
         "validation": scores,
         "validation_before": initial or None,
+        "validation_labels": _validation_labels(pseudo, options.validate_on_rule),
+        "pseudo_label_rounds": rounds or None,
+        "pseudo_label_rules": asdict(options.selection) if pseudo else None,
         "history": result.history,
         "training_cpu_s": round(result.cpu_seconds, 1),
         "cpu_s": round(time.process_time() - cpu0, 1),
