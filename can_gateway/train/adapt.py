@@ -34,6 +34,14 @@ Decisions (measured; see README "Adapting to your machine"):
 - A fine-tune never ends worse on validation than where it started: when no
   epoch beats the pretrained weights' validation cost, those are kept (best
   epoch 0).
+- A log without labels (`UnlabelledLog`) is trained on pseudo-labels
+  (train/pseudo.py): the rule labeller's phases where the starting model,
+  with its own normaliser, after the phase supervisor, agrees (the refitted
+  normaliser made the starting model a worse judge: 95.0 % against 97.1 % on
+  a development log). Its cycles and its validation labels are the rule
+  labeller's (validating on the kept samples, the easy ones, reads 100 %).
+  One round by default: a second, judged by the adapted model, was worse on
+  both development machines (docs/design.md).
 """
 
 from __future__ import annotations
