@@ -89,6 +89,10 @@ configs = st.builds(
     recovery_samples=st.sampled_from([5, 1, 3]),
     forget_after_s=st.sampled_from([10.0, 0.1, 0.0]),
     class_prior=st.sampled_from([(1 / 3, 1 / 3, 1 / 3), (0.81, 0.115, 0.075)]),
+    # minimum durations: none, a chain of two, and ones longer than the lag
+    min_travel_s=st.sampled_from([0.02, 0.04, 0.1, 0.3]),
+    min_loading_s=st.sampled_from([0.02, 0.04, 0.16, 0.5]),
+    min_unloading_s=st.sampled_from([0.02, 0.06, 0.2, 0.4]),
 )
 
 

@@ -247,10 +247,16 @@ def configs(draw: st.DrawFn) -> SupervisorConfig:
             ]
         )
     )
+    means = [draw(st.floats(0.02, 30.0)), draw(st.floats(0.02, 10.0)), draw(st.floats(0.02, 10.0))]
+    # minimum durations anywhere up to the mean (1.0 s at most: chains of 50 states)
+    minimums = [draw(st.floats(0.02, max(0.02, min(m, 1.0)))) for m in means]
     return SupervisorConfig(
-        mean_travel_s=draw(st.floats(0.02, 30.0)),
-        mean_loading_s=draw(st.floats(0.02, 10.0)),
-        mean_unloading_s=draw(st.floats(0.02, 10.0)),
+        mean_travel_s=means[0],
+        mean_loading_s=means[1],
+        mean_unloading_s=means[2],
+        min_travel_s=minimums[0],
+        min_loading_s=minimums[1],
+        min_unloading_s=minimums[2],
         redig_share=draw(st.floats(0.0, 1.0)),
         out_of_order_share=draw(st.floats(0.0, 1.0)),
         class_prior=draw(st.tuples(*[st.floats(0.01, 1.0)] * 3)),

@@ -27,6 +27,16 @@ scale): the durations give the shape of the table, the scales how much the
 model's own smoothness is trusted. The evidence of a sample is the model's
 scaled likelihood (p(class | x) / `class_prior`) ** `evidence_weight`.
 
+Minimum durations (explicit-duration decoding, the expanded-state form of a
+semi-Markov model): each hidden state is a chain of `min_*_s` / 20 ms states
+walked one a sample, the last one with the self-loop, which takes the rest of
+the mean duration. A phase is left only after its minimum, so every hypothesis
+that enters it must hold it that long: a run of evidence too short for its
+phase's minimum, seen whole within the lag, is outweighed by the evidence after
+it and changes no segment of the output, and a loading shorter than its
+minimum does not make the travel after it loaded. A minimum of one sample is
+none (the chains are the four states).
+
 Tables:
 
 - `Y_CYCLE_TRANSITIONS`: which known phase may follow which in the output. The
@@ -199,6 +209,7 @@ MODE_TRANSITIONS: Final[dict[tuple[Mode, Event], Mode]] = {
 }
 
 MAX_LAG_SAMPLES: Final = 50  # 1 s: a longer lag would make the commands too late to act on
+MAX_MIN_DURATION_S: Final = 5.0  # a phase's minimum duration: its chain of 250 states at most
 _PHASE_MODES: Final = frozenset({Mode.TRACKING, Mode.HOLDING})
 _PROBABILITY_FLOOR: Final = 1e-6  # a model's hard 0 must not make a state impossible for good
 
@@ -250,6 +261,12 @@ class SupervisorConfig:
     # 99.462 at 3, 99.454 at 5, 99.452 at 10 (raw 99.319 %); runs below raw 14, 5, 3, 3, 2, 2
     # of 28. The smallest lag at the best figure: every sample of lag delays the commands.
     lag_samples: int = 2
+    # Minimum durations (explicit-duration decoding): a hidden state is a chain of
+    # round(min / one sample) states walked one a sample, the last one with the
+    # self-loop; a phase is left only after its minimum. One sample: no minimum.
+    min_travel_s: float = SAMPLE_PERIOD_S
+    min_loading_s: float = SAMPLE_PERIOD_S
+    min_unloading_s: float = SAMPLE_PERIOD_S
     allowed_transitions: frozenset[tuple[Phase, Phase]] = field(
         default_factory=lambda: Y_CYCLE_TRANSITIONS
     )
@@ -259,6 +276,15 @@ class SupervisorConfig:
             _require(
                 _finite_at_least(getattr(self, name), SAMPLE_PERIOD_S),
                 f"{name} must be >= one sample ({SAMPLE_PERIOD_S} s)",
+            )
+        for phase in ("travel", "loading", "unloading"):
+            low, mean = getattr(self, f"min_{phase}_s"), getattr(self, f"mean_{phase}_s")
+            _require(
+                _finite_at_least(low, SAMPLE_PERIOD_S)
+                and low <= MAX_MIN_DURATION_S
+                and low <= mean,
+                f"min_{phase}_s must be in [{SAMPLE_PERIOD_S}, {MAX_MIN_DURATION_S}] s"
+                f" and <= mean_{phase}_s",
             )
         for name in ("redig_share", "out_of_order_share"):
             value = getattr(self, name)
@@ -307,13 +333,25 @@ class SupervisorConfig:
             return True
         return (from_phase, to_phase) in self.allowed_transitions
 
+    def duration_samples(self) -> tuple[int, int, int, int]:
+        """The minimum duration of each hidden state in samples: its chain's length."""
+        travel, loading, unloading = (  # whole samples within the minimum (so <= the mean)
+            max(1, math.floor(s / SAMPLE_PERIOD_S + 1e-6))
+            for s in (self.min_travel_s, self.min_loading_s, self.min_unloading_s)
+        )
+        return (travel, loading, travel, unloading)
+
     @property
     def forget_after_samples(self) -> int:
         """Samples without evidence after which the belief and the last phase are forgotten."""
         return max(1, math.ceil(self.forget_after_s / SAMPLE_PERIOD_S - 1e-9))
 
     def transition_matrix(self) -> tuple[tuple[float, ...], ...]:
-        """a[i][j] = P(hidden state j at the next sample | state i now), rows sum to 1."""
+        """a[i][j] = P(hidden state j at the next sample | state i now), rows sum to 1.
+
+        With minimum durations, the row of state i is that of the last state of its
+        chain (a[i][i] its self-loop, a[i][j] its exit to the first state of j's chain),
+        the mean durations kept: the self-loop's mean is the mean less the minimum."""
         stay = {
             HiddenState.EMPTY_TRAVEL: self.mean_travel_s,
             HiddenState.LOADING: self.mean_loading_s,
@@ -321,6 +359,7 @@ class SupervisorConfig:
             HiddenState.UNLOADING: self.mean_unloading_s,
         }
         redig, odd = self.redig_share, self.out_of_order_share
+        chain = self.duration_samples()
         s = HiddenState
         # Unnormalised shares of each state's exits; a share the table forbids is dropped.
         exits: dict[HiddenState, dict[HiddenState, float]] = {
@@ -337,7 +376,10 @@ class SupervisorConfig:
                 if w > 0.0 and self.allows(STATE_PHASE[i], STATE_PHASE[j])
             }
             total = sum(shares.values())
-            leave = SAMPLE_PERIOD_S / stay[i] if total > 0.0 else 0.0
+            # The chain's first `chain - 1` samples are walked for sure; the self-loop
+            # takes the rest of the mean (mean >= minimum: at least one sample).
+            tail_mean = stay[i] - (chain[i] - 1) * SAMPLE_PERIOD_S
+            leave = min(SAMPLE_PERIOD_S / tail_mean, 1.0) if total > 0.0 else 0.0
             scale = (
                 self.travel_self_loop_scale
                 if STATE_PHASE[i] == Phase.TRAVEL
@@ -407,6 +449,32 @@ class PhaseSupervisor:
         cfg = self.config
         # The 4x4 transition matrix, row-major, for an unrolled predict (no numpy per sample).
         self._a = tuple(v for row in cfg.transition_matrix() for v in row)
+        # Each hidden state a chain of its minimum duration in samples (one: no minimum),
+        # the chains end to end in one belief vector. _first / _last: each chain's first
+        # and last state; _inflow[j]: the (last state of chain i, a[i][j]) pairs that enter
+        # chain j, i in order, zeros left out (adding 0.0 changes no sum), the self-loop
+        # among them only for a chain of one.
+        chain = cfg.duration_samples()
+        self._chain = chain
+        self._first = tuple(sum(chain[:i]) for i in range(len(chain)))
+        self._last = tuple(f + c - 1 for f, c in zip(self._first, chain, strict=True))
+        self._inflow = tuple(
+            tuple(
+                (self._last[i], self._a[4 * i + j])
+                for i in range(len(chain))
+                if self._a[4 * i + j] != 0.0 and (i != j or chain[j] == 1)
+            )
+            for j in range(len(chain))
+        )
+        # _exits[i]: (a[i][j], the state its backward message comes from) for each j.
+        self._exits = tuple(
+            tuple(
+                (self._a[4 * i + j], self._last[i] if i == j else self._first[j])
+                for j in range(len(chain))
+                if self._a[4 * i + j] != 0.0
+            )
+            for i in range(len(chain))
+        )
         self._inverse_prior = tuple(1.0 / p for p in cfg.class_prior)
         self._weight = cfg.evidence_weight
         self._forget_after = cfg.forget_after_samples
@@ -424,7 +492,7 @@ class PhaseSupervisor:
         self.mode = Mode.STARTING
         self.phase = Phase.UNKNOWN
         self.last_known_phase = Phase.UNKNOWN  # the grammar's memory across UNKNOWN
-        self.belief: tuple[float, ...] = self.config.initial_belief()
+        self.belief = self.config.initial_belief()
         self._last_t: float | None = None
         self._low_since: float | None = None  # first unsure sample of the current phase
         self._good_samples = 0  # consecutive good samples since the last fault
@@ -432,6 +500,29 @@ class PhaseSupervisor:
         self._fault = FaultCode.STARTING  # reported while in an UNKNOWN mode
         self._pending: collections.deque[_Arrival] = collections.deque()  # with a lag
         self._last_arrival_t: float | None = None
+
+    @property
+    def belief(self) -> tuple[float, ...]:
+        """The decoder's belief per hidden state (each chain's states summed)."""
+        return self._belief
+
+    @belief.setter
+    def belief(self, belief: Sequence[float]) -> None:
+        """A belief per hidden state, each in its chain's last state (its minimum served),
+        as at the start and after a forget."""
+        states = [0.0] * (self._last[-1] + 1)
+        for i, b in zip(self._last, belief, strict=True):
+            states[i] = b
+        self._states = states
+        self._belief = tuple(belief)
+
+    def _set_states(self, states: list[float]) -> None:
+        self._states = states
+        if len(states) == len(self._chain):  # no minimum anywhere: the chains are the states
+            self._belief = tuple(states)
+            return
+        f = self._first
+        self._belief = tuple(_sum(states[f[i] : f[i] + n]) for i, n in enumerate(self._chain))
 
     @property
     def lag_samples(self) -> int:
@@ -596,16 +687,24 @@ class PhaseSupervisor:
 
     # -- helpers -------------------------------------------------------------
 
-    def _predict(self) -> tuple[float, float, float, float]:
-        """The belief one sample later, before any evidence."""
-        b0, b1, b2, b3 = self.belief
-        a = self._a
-        return (
-            b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12],
-            b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13],
-            b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14],
-            b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15],
-        )
+    def _predict(self) -> list[float]:
+        """The belief per state one sample later, before any evidence: each chain's
+        states move one on, its last one stays by its self-loop, its first one takes the
+        exits of the chains' last states."""
+        states = self._states
+        out: list[float] = []
+        for j, n in enumerate(self._chain):
+            inflow = 0.0
+            for i, a in self._inflow[j]:
+                inflow += states[i] * a
+            if n == 1:
+                out.append(inflow)
+                continue
+            f = self._first[j]
+            out.append(inflow)
+            out.extend(states[f : f + n - 2])
+            out.append(states[f + n - 2] + states[f + n - 1] * self._a[5 * j])
+        return out
 
     def _evidence(self, probs: list[float]) -> tuple[float, float, float, float]:
         """A sample's scaled likelihood per hidden state: (p / prior) ** evidence_weight."""
@@ -622,19 +721,22 @@ class PhaseSupervisor:
 
     def _update(self, evidence: tuple[float, float, float, float]) -> None:
         """One forward-filter step with the sample's evidence."""
-        e0, e1, e2, e3 = evidence
-        b0, b1, b2, b3 = self.belief
-        a = self._a  # predict (as _predict, inline: this runs every sample), then weigh
-        c0 = (b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12]) * e0
-        c1 = (b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13]) * e1
-        c2 = (b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14]) * e2
-        c3 = (b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15]) * e3
-        total = c0 + c1 + c2 + c3
-        if total > 0.0 and total < math.inf:  # always, with the floor; _set_belief is the slow way
-            scale = 1.0 / total
-            self.belief = (c0 * scale, c1 * scale, c2 * scale, c3 * scale)
+        predicted = self._predict()
+        if len(predicted) == 4:  # chains of one: unrolled, this runs every sample
+            e0, e1, e2, e3 = evidence
+            weighed = [
+                predicted[0] * e0,
+                predicted[1] * e1,
+                predicted[2] * e2,
+                predicted[3] * e3,
+            ]
         else:
-            self._set_belief(c0, c1, c2, c3)
+            weighed = []
+            for j, n in enumerate(self._chain):
+                e = evidence[j]
+                f = self._first[j]
+                weighed.extend([x * e for x in predicted[f : f + n]])
+        self._normalise(weighed)
         self._blind_samples = 0
 
     def _predict_blind(self) -> None:
@@ -644,41 +746,55 @@ class PhaseSupervisor:
             self.belief = self.config.initial_belief()
             self.last_known_phase = Phase.UNKNOWN
             return
-        self._set_belief(*self._predict())
+        self._normalise(self._predict())
 
-    def _set_belief(self, b0: float, b1: float, b2: float, b3: float) -> None:
-        """Normalised, so that the belief never under- or overflows."""
-        total = b0 + b1 + b2 + b3
-        if not (total > 0.0 and math.isfinite(total)):  # cannot happen with the floor; be safe
+    def _normalise(self, states: list[float]) -> None:
+        """Scaled to a total of 1, so that the belief never under- or overflows."""
+        total = _sum(states)
+        if not (total > 0.0 and total < math.inf):  # cannot happen with the floor; be safe
             self.belief = self.config.initial_belief()
             return
         scale = 1.0 / total
-        self.belief = (b0 * scale, b1 * scale, b2 * scale, b3 * scale)
+        self._set_states([x * scale for x in states])
 
     def _smoothed(
         self, lookahead: tuple[tuple[float, float, float, float] | None, ...]
     ) -> tuple[float, ...]:
         """The filtered belief times the backward message of the samples after it
-        (a sample without evidence only moves through the table), normalised."""
-        a = self._a
-        b0 = b1 = b2 = b3 = 1.0
+        (a sample without evidence only moves through the table), normalised, per hidden
+        state. In a chain the message of a state is that of the next one (the way is
+        sure); the last state's is the table's row."""
+        chain, first, last = self._chain, self._first, self._last
+        n_states = last[-1] + 1
+        beta = [1.0] * n_states
         for e in reversed(lookahead):
             if e is not None:
-                b0, b1, b2, b3 = b0 * e[0], b1 * e[1], b2 * e[2], b3 * e[3]
-            b0, b1, b2, b3 = (
-                a[0] * b0 + a[1] * b1 + a[2] * b2 + a[3] * b3,
-                a[4] * b0 + a[5] * b1 + a[6] * b2 + a[7] * b3,
-                a[8] * b0 + a[9] * b1 + a[10] * b2 + a[11] * b3,
-                a[12] * b0 + a[13] * b1 + a[14] * b2 + a[15] * b3,
-            )
-            total = b0 + b1 + b2 + b3  # > 0: the evidence has a floor
-            b0, b1, b2, b3 = b0 / total, b1 / total, b2 / total, b3 / total
-        f0, f1, f2, f3 = self.belief
-        c0, c1, c2, c3 = f0 * b0, f1 * b1, f2 * b2, f3 * b3
-        total = c0 + c1 + c2 + c3
+                weighed: list[float] = []
+                for j, n in enumerate(chain):
+                    ej = e[j]
+                    f = first[j]
+                    weighed.extend([x * ej for x in beta[f : f + n]])
+                beta = weighed
+            moved: list[float] = []
+            for i, n in enumerate(chain):
+                f = first[i]
+                moved.extend(beta[f + 1 : f + n])
+                h = 0.0
+                for a, k in self._exits[i]:
+                    h += a * beta[k]
+                moved.append(h)
+            total = _sum(moved)  # > 0: the evidence has a floor
+            beta = [x / total for x in moved]
+        states = self._states
+        c = [f * b for f, b in zip(states, beta, strict=True)]
+        total = _sum(c)
         if not (total > 0.0 and math.isfinite(total)):
             return self.belief  # cannot happen with the floor; the filter alone is safe
-        return (c0 / total, c1 / total, c2 / total, c3 / total)
+        if n_states == len(chain):
+            return tuple(x / total for x in c)
+        return tuple(
+            _sum([x / total for x in c[f : f + n]]) for f, n in zip(first, chain, strict=True)
+        )
 
     def _best_allowed(self, belief: tuple[float, ...]) -> tuple[Phase, float, float]:
         """(the phase of highest `belief` the grammar allows after the last known phase,
@@ -757,6 +873,14 @@ class PhaseSupervisor:
         if not given and self.mode in (Mode.STARTING, Mode.RECOVERING):
             return None  # the window is still (re)filling: not a new fault, not a good sample
         return FaultCode.MODEL_FAULT
+
+
+def _sum(values: Sequence[float]) -> float:
+    """Left to right from 0.0, as the kernel adds (sum() may compensate, and then differ)."""
+    total = 0.0
+    for x in values:
+        total += x
+    return total
 
 
 def _finite(value: float) -> bool:

@@ -9,7 +9,9 @@ a whole batch in one call. Interpreted it gives the same answers, bit for bit
 the golden logs hold the pipeline).
 
 Encodings: phases are `Phase` values (UNKNOWN 3), faults `FaultCode` values with 0 for
-none, modes and events the indices of `MODES` and `EVENTS`. `SupervisorKernel` packs a
+none, modes and events the indices of `MODES` and `EVENTS`; the belief is one value per
+state of the minimum-duration chains, the chains end to end (`I_CHAIN`, `I_FIRST`,
+`I_LAST`), added left to right from 0.0 as the specification adds them. `SupervisorKernel` packs a
 `SupervisorConfig` into the kernel's tables once and carries the state between calls.
 
 Pure: no I/O, no clock (time is the `t` array). Compiling it is the caller's business
@@ -78,8 +80,11 @@ N_PEND_I: Final = 5
 # params_f slots: the transition matrix row-major 0..15, then
 F_INV_PRIOR, F_WEIGHT, F_MIN_CONF, F_HOLD_S, F_TOLERANCE = 16, 19, 20, 21, 22
 N_PARAMS_F: Final = 23
-# params_i slots
+# params_i slots; then per hidden state its chain's length, first and last state (the
+# states of a minimum duration, core/supervisor.py), 4 slots each
 I_LAG, I_FORGET_AFTER, I_RECOVERY = 0, 1, 2
+I_CHAIN, I_FIRST, I_LAST = 3, 7, 11
+N_PARAMS_I: Final = 15
 
 
 def supervise(
@@ -92,6 +97,8 @@ def supervise(
     initial: np.ndarray,
     state_i: np.ndarray,
     state_f: np.ndarray,
+    states: np.ndarray,
+    work: np.ndarray,
     pend_t: np.ndarray,
     pend_i: np.ndarray,
     pend_probs: np.ndarray,
@@ -111,7 +118,9 @@ def supervise(
 ) -> None:
     """PhaseSupervisor.step for each sample i of the inputs in turn; decision i in the
     outputs. A placeholder (the first `lag` samples) has out_t = the sample's own t: the
-    caller computes its lagged time as the specification rounds it."""
+    caller computes its lagged time as the specification rounds it. `states`: the belief
+    per state of the chains (b0..b3 in state_f are its sums per hidden state); `work`:
+    three rows of as many, scratch."""
     a = params_f
     lag = params_i[I_LAG]
     forget_after = params_i[I_FORGET_AFTER]
@@ -123,6 +132,10 @@ def supervise(
     inv0 = params_f[F_INV_PRIOR]
     inv1 = params_f[F_INV_PRIOR + 1]
     inv2 = params_f[F_INV_PRIOR + 2]
+    n_states = states.shape[0]
+    predicted = work[0]
+    beta = work[1]
+    moved = work[2]
 
     mode = state_i[S_MODE]
     phase = state_i[S_PHASE]
@@ -272,20 +285,56 @@ def supervise(
         if fault != NO_FAULT or not d_has_probs:
             if mode != STARTING:  # predict blind
                 blind += 1
-                if blind >= forget_after:
-                    b0, b1, b2, b3 = initial[0], initial[1], initial[2], initial[3]
+                reset_belief = blind >= forget_after
+                if reset_belief:
                     last_known = UNKNOWN
                 else:
-                    c0 = b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12]
-                    c1 = b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13]
-                    c2 = b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14]
-                    c3 = b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15]
-                    total = c0 + c1 + c2 + c3
-                    if not (total > 0.0 and math.isfinite(total)):
-                        b0, b1, b2, b3 = initial[0], initial[1], initial[2], initial[3]
-                    else:
+                    for j in range(4):
+                        length = params_i[I_CHAIN + j]
+                        f = params_i[I_FIRST + j]
+                        inflow = 0.0
+                        for u in range(4):
+                            aij = a[4 * u + j]
+                            if aij != 0.0 and (u != j or length == 1):
+                                inflow += states[params_i[I_LAST + u]] * aij
+                        predicted[f] = inflow
+                        if length > 1:
+                            for k in range(f + 1, f + length - 1):
+                                predicted[k] = states[k - 1]
+                            predicted[f + length - 1] = (
+                                states[f + length - 2] + states[f + length - 1] * a[5 * j]
+                            )
+                    total = 0.0
+                    for k in range(n_states):
+                        total += predicted[k]
+                    reset_belief = not (total > 0.0 and total < INFINITY)
+                    if not reset_belief:
                         scale = 1.0 / total
-                        b0, b1, b2, b3 = c0 * scale, c1 * scale, c2 * scale, c3 * scale
+                        for k in range(n_states):
+                            states[k] = predicted[k] * scale
+                        b0 = b1 = b2 = b3 = 0.0
+                        for k in range(params_i[I_FIRST], params_i[I_FIRST] + params_i[I_CHAIN]):
+                            b0 += states[k]
+                        for k in range(
+                            params_i[I_FIRST + 1], params_i[I_FIRST + 1] + params_i[I_CHAIN + 1]
+                        ):
+                            b1 += states[k]
+                        for k in range(
+                            params_i[I_FIRST + 2], params_i[I_FIRST + 2] + params_i[I_CHAIN + 2]
+                        ):
+                            b2 += states[k]
+                        for k in range(
+                            params_i[I_FIRST + 3], params_i[I_FIRST + 3] + params_i[I_CHAIN + 3]
+                        ):
+                            b3 += states[k]
+                if reset_belief:
+                    b0, b1, b2, b3 = initial[0], initial[1], initial[2], initial[3]
+                    for k in range(n_states):
+                        states[k] = 0.0
+                    states[params_i[I_LAST]] = b0
+                    states[params_i[I_LAST + 1]] = b1
+                    states[params_i[I_LAST + 2]] = b2
+                    states[params_i[I_LAST + 3]] = b3
             if fault != NO_FAULT:
                 event = FAULT
                 cur_fault = fault
@@ -294,43 +343,105 @@ def supervise(
                 event = NO_WINDOW
         else:
             # forward-filter update with the sample's evidence
-            c0 = (b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12]) * d_e0
-            c1 = (b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13]) * d_e1
-            c2 = (b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14]) * d_e2
-            c3 = (b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15]) * d_e3
-            total = c0 + c1 + c2 + c3
+            for j in range(4):
+                length = params_i[I_CHAIN + j]
+                f = params_i[I_FIRST + j]
+                inflow = 0.0
+                for u in range(4):
+                    aij = a[4 * u + j]
+                    if aij != 0.0 and (u != j or length == 1):
+                        inflow += states[params_i[I_LAST + u]] * aij
+                predicted[f] = inflow
+                if length > 1:
+                    for k in range(f + 1, f + length - 1):
+                        predicted[k] = states[k - 1]
+                    predicted[f + length - 1] = (
+                        states[f + length - 2] + states[f + length - 1] * a[5 * j]
+                    )
+            total = 0.0
+            for j in range(4):
+                ej = d_e0 if j == 0 else (d_e1 if j == 1 else (d_e2 if j == 2 else d_e3))
+                f = params_i[I_FIRST + j]
+                for k in range(f, f + params_i[I_CHAIN + j]):
+                    predicted[k] = predicted[k] * ej
+            for k in range(n_states):
+                total += predicted[k]
             if total > 0.0 and total < INFINITY:
                 scale = 1.0 / total
-                b0, b1, b2, b3 = c0 * scale, c1 * scale, c2 * scale, c3 * scale
+                for k in range(n_states):
+                    states[k] = predicted[k] * scale
+                b0 = b1 = b2 = b3 = 0.0
+                for k in range(params_i[I_FIRST], params_i[I_FIRST] + params_i[I_CHAIN]):
+                    b0 += states[k]
+                for k in range(
+                    params_i[I_FIRST + 1], params_i[I_FIRST + 1] + params_i[I_CHAIN + 1]
+                ):
+                    b1 += states[k]
+                for k in range(
+                    params_i[I_FIRST + 2], params_i[I_FIRST + 2] + params_i[I_CHAIN + 2]
+                ):
+                    b2 += states[k]
+                for k in range(
+                    params_i[I_FIRST + 3], params_i[I_FIRST + 3] + params_i[I_CHAIN + 3]
+                ):
+                    b3 += states[k]
             else:
-                total = c0 + c1 + c2 + c3
-                if not (total > 0.0 and math.isfinite(total)):
-                    b0, b1, b2, b3 = initial[0], initial[1], initial[2], initial[3]
-                else:
-                    scale = 1.0 / total
-                    b0, b1, b2, b3 = c0 * scale, c1 * scale, c2 * scale, c3 * scale
+                b0, b1, b2, b3 = initial[0], initial[1], initial[2], initial[3]
+                for k in range(n_states):
+                    states[k] = 0.0
+                states[params_i[I_LAST]] = b0
+                states[params_i[I_LAST + 1]] = b1
+                states[params_i[I_LAST + 2]] = b2
+                states[params_i[I_LAST + 3]] = b3
             blind = 0
             good += 1
             s0, s1, s2, s3 = b0, b1, b2, b3
             if use_lookahead:  # the filtered belief times the backward message
-                g0 = g1 = g2 = g3 = 1.0
-                for k in range(lag - 1, -1, -1):
-                    r = (head + k) % lag
+                for k in range(n_states):
+                    beta[k] = 1.0
+                for q in range(lag - 1, -1, -1):
+                    r = (head + q) % lag
                     if pend_i[r, P_HAS_PROBS] != 0:  # its evidence
-                        g0 = g0 * pend_evidence[r, 0]
-                        g1 = g1 * pend_evidence[r, 1]
-                        g2 = g2 * pend_evidence[r, 2]
-                        g3 = g3 * pend_evidence[r, 3]
-                    h0 = a[0] * g0 + a[1] * g1 + a[2] * g2 + a[3] * g3
-                    h1 = a[4] * g0 + a[5] * g1 + a[6] * g2 + a[7] * g3
-                    h2 = a[8] * g0 + a[9] * g1 + a[10] * g2 + a[11] * g3
-                    h3 = a[12] * g0 + a[13] * g1 + a[14] * g2 + a[15] * g3
-                    total = h0 + h1 + h2 + h3
-                    g0, g1, g2, g3 = h0 / total, h1 / total, h2 / total, h3 / total
-                c0, c1, c2, c3 = b0 * g0, b1 * g1, b2 * g2, b3 * g3
-                total = c0 + c1 + c2 + c3
+                        for j in range(4):
+                            ej = pend_evidence[r, j]
+                            f = params_i[I_FIRST + j]
+                            for k in range(f, f + params_i[I_CHAIN + j]):
+                                beta[k] = beta[k] * ej
+                    # in a chain the message of the next state; the last: the table's row
+                    for u in range(4):
+                        f = params_i[I_FIRST + u]
+                        last = params_i[I_LAST + u]
+                        for k in range(f, last):
+                            moved[k] = beta[k + 1]
+                        h = 0.0
+                        for j in range(4):
+                            aij = a[4 * u + j]
+                            if aij != 0.0:
+                                h += aij * beta[last if u == j else params_i[I_FIRST + j]]
+                        moved[last] = h
+                    total = 0.0
+                    for k in range(n_states):
+                        total += moved[k]
+                    for k in range(n_states):
+                        beta[k] = moved[k] / total
+                total = 0.0
+                for k in range(n_states):
+                    predicted[k] = states[k] * beta[k]
+                    total += predicted[k]
                 if total > 0.0 and math.isfinite(total):
-                    s0, s1, s2, s3 = c0 / total, c1 / total, c2 / total, c3 / total
+                    s0 = s1 = s2 = s3 = 0.0
+                    f = params_i[I_FIRST]
+                    for k in range(f, f + params_i[I_CHAIN]):
+                        s0 += predicted[k] / total
+                    f = params_i[I_FIRST + 1]
+                    for k in range(f, f + params_i[I_CHAIN + 1]):
+                        s1 += predicted[k] / total
+                    f = params_i[I_FIRST + 2]
+                    for k in range(f, f + params_i[I_CHAIN + 2]):
+                        s2 += predicted[k] / total
+                    f = params_i[I_FIRST + 3]
+                    for k in range(f, f + params_i[I_CHAIN + 3]):
+                        s3 += predicted[k] / total
             # the best phase the grammar allows after the last known one
             by0 = s0 + s2
             by1 = s1
@@ -440,9 +551,22 @@ class SupervisorKernel:
         params_f[F_HOLD_S] = cfg.hold_low_confidence_s
         params_f[F_TOLERANCE] = cfg.probability_sum_tolerance
         self._params_f = params_f
+        chain = cfg.duration_samples()
+        first = [sum(chain[:i]) for i in range(len(chain))]
+        last = [f + n - 1 for f, n in zip(first, chain, strict=True)]
         self._params_i = np.array(
-            [cfg.lag_samples, cfg.forget_after_samples, cfg.recovery_samples], dtype=np.int64
+            [
+                cfg.lag_samples,
+                cfg.forget_after_samples,
+                cfg.recovery_samples,
+                *chain,
+                *first,
+                *last,
+            ],
+            dtype=np.int64,
         )
+        self._last = last
+        self._work = np.zeros((3, sum(chain)))
         transitions = np.full((len(MODES), len(EVENTS)), -1, dtype=np.int64)
         for (mode, event), next_mode in MODE_TRANSITIONS.items():
             transitions[_M[mode], _E[event]] = _M[next_mode]
@@ -484,6 +608,8 @@ class SupervisorKernel:
         self._state_i[S_FAULT] = STARTING_FAULT
         self._state_f = np.zeros(N_STATE_F)
         self._state_f[:4] = self._initial
+        self._states = np.zeros(self._work.shape[1])  # each hidden state's in its last
+        self._states[self._last] = self._initial
 
     def run(
         self,
@@ -514,6 +640,8 @@ class SupervisorKernel:
             self._initial,
             self._state_i,
             self._state_f,
+            self._states,
+            self._work,
             self._pend_t,
             self._pend_i,
             self._pend_probs,
