@@ -82,6 +82,7 @@ MODULES: dict[str, SafetyModule] = {
             "tests/test_supervisor_lag.py",
             "tests/test_supervisor_properties.py",
             "tests/test_supervisor_reference.py",
+            "tests/test_supervisor_durations.py",
         ),
     ),
     "strategy": SafetyModule(
