@@ -576,8 +576,10 @@ def test_clock_jumps_do_not_corrupt_state(model_path, log_frames, ids, jump_s, r
             events.get("event.time_jump_backward", 0) + events.get("event.time_jump_forward", 0)
             == 1
         )
-        first_command = next(i for i, t in enumerate(after) if not t.safe)
-        assert first_command >= 5 + pipeline.spec.window - 1
+        # Counted in time from the jump, not in ticks of the list: the TX log's stamps carry
+        # the supervisor's lag, and the placeholders after the reset fall before the jump.
+        first_command = next(t for t in after if not t.safe)
+        assert first_command.t - jump_at >= (5 + pipeline.spec.window - 1) * P - 1e-9
 
 
 # --------------------------------------------------------------------------- everything at once

@@ -260,7 +260,9 @@ def test_error_frames_switch_regen_off_and_are_reported_once_per_change(pipeline
     events = [e.name for e in pipeline.drain_events()]
     assert events.count("bus_fault") == 1
     assert pipeline.counters.error_frames == 20
-    during = [r for r in results if 1000.0 + 151 * P <= r.decision["t"] < 1000.0 + 200 * P]
+    # the commands of the ticks within the hold (a decision's tick: its t + the decision lag)
+    lag_s = pipeline.decision_lag_s
+    during = [r for r in results if 1000.0 + 151 * P <= r.decision["t"] + lag_s < 1000.0 + 200 * P]
     assert during and all(not r.decision["regen"] and r.decision["fault"] for r in during)
     assert all(e2e.read_counter(r.command[1]) is not None for r in during)
 

@@ -28,9 +28,14 @@ def run() -> tuple[SimulationResult, dict[str, np.ndarray]]:
     speed = sim.signals[:, INPUT_SIGNALS.index("VehicleSpeed")]
     direction = sim.signals[:, INPUT_SIGNALS.index("DirectionSelector")]
     boom = sim.signals[:, INPUT_SIGNALS.index("BoomCylPressureDiff")]
-    # the strategy's own rules on perfect scores: each sample's decision at that sample (lag 0;
-    # the live 40 ms of the supervisor's lag are the detection's, tested with the pipeline)
-    sup = PhaseSupervisor(SupervisorConfig(lag_samples=0))
+    # the strategy's own rules on perfect scores: each sample's decision at that sample (lag 0,
+    # the evidence at full weight, no minimum: the supervisor follows the scores at once; the
+    # live 200 ms of the supervisor's lag are the detection's, tested with the pipeline)
+    sup = PhaseSupervisor(
+        SupervisorConfig(
+            lag_samples=0, evidence_weight=1.0, travel_self_loop_scale=0.5, min_travel_s=DT
+        )
+    )
     strategy = RegenStrategy(StrategyConfig(scope="loaded_forward"))  # the first strategy's
     alpha = lowpass_alpha(0.1)  # acceleration as the pipeline estimates it from bus speed
     filtered = float(speed[0])

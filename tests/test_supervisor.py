@@ -21,9 +21,19 @@ from can_gateway.core.supervisor import (
 )
 
 DT = SAMPLE_PERIOD_S
-# These examples script the decoder sample by sample: the forward filter (lag 0), each decision
-# about the sample just given. The fixed lag of the default is test_supervisor_lag.py's.
-FILTER = SupervisorConfig(lag_samples=0)
+# These examples script the decoder sample by sample on the tuning they were written for
+# (evidence weight 1, travel self-loop scale 0.5, no minimum duration): what the table and the
+# modes do, not what the shipped tuning does on a machine (test_supervisor_durations.py and the
+# study's figures in SupervisorConfig). The forward filter (lag 0), each decision about the
+# sample just given; the fixed lag of the default is test_supervisor_lag.py's.
+SCRIPTED = {"evidence_weight": 1.0, "travel_self_loop_scale": 0.5, "min_travel_s": DT}
+
+
+def scripted(**changes: object) -> SupervisorConfig:
+    return SupervisorConfig(**{**SCRIPTED, **changes})  # type: ignore[arg-type]
+
+
+FILTER = scripted(lag_samples=0)
 T, L, U, X = Phase.TRAVEL, Phase.LOADING, Phase.UNLOADING, Phase.UNKNOWN
 
 
@@ -207,7 +217,7 @@ def test_invalid_inputs_give_unknown_at_once_and_recover_after_recovery_samples(
 
 
 def test_recovery_needs_consecutive_good_samples() -> None:
-    cfg = SupervisorConfig(lag_samples=0, recovery_samples=10)
+    cfg = scripted(lag_samples=0, recovery_samples=10)
     sup = PhaseSupervisor(cfg)
     run(sup, [T] * 50)
     t = 50 * DT
@@ -262,7 +272,7 @@ def test_window_refill_after_a_fault_keeps_the_fault_code() -> None:
 
 
 def test_low_confidence_holds_the_phase_for_a_bounded_time() -> None:
-    cfg = SupervisorConfig(lag_samples=0, min_confidence=0.99)
+    cfg = scripted(lag_samples=0, min_confidence=0.99)
     sup = PhaseSupervisor(cfg)
     out = run(sup, [T] * 100)
     assert out[-1].phase == T and out[-1].fault is None and out[-1].confidence >= 0.99
@@ -308,7 +318,7 @@ def test_mode_table_covers_every_reachable_event() -> None:
 
 
 def test_transition_matrix_follows_the_y_cycle() -> None:
-    a = SupervisorConfig().transition_matrix()
+    a = scripted().transition_matrix()
     for row in a:
         assert sum(row) == pytest.approx(1.0) and all(v >= 0.0 for v in row)
     for i in HiddenState:
@@ -321,7 +331,7 @@ def test_transition_matrix_follows_the_y_cycle() -> None:
     assert a[s.EMPTY_TRAVEL][s.UNLOADING] < a[s.LOADED_TRAVEL][s.UNLOADING]
     assert a[s.LOADED_TRAVEL][s.LOADING] < a[s.EMPTY_TRAVEL][s.LOADING]
     # Durations with self-loop scale 1: leaving probability = one sample / mean duration.
-    plain = replace(SupervisorConfig(), travel_self_loop_scale=1.0, work_self_loop_scale=1.0)
+    plain = replace(scripted(), travel_self_loop_scale=1.0, work_self_loop_scale=1.0)
     b = plain.transition_matrix()
     assert 1.0 - b[s.LOADING][s.LOADING] == pytest.approx(DT / plain.mean_loading_s)
     assert 1.0 - b[s.EMPTY_TRAVEL][s.EMPTY_TRAVEL] == pytest.approx(DT / plain.mean_travel_s)
@@ -357,7 +367,8 @@ def test_bad_config_is_one_clear_error(kwargs: dict[str, object]) -> None:
 
 def test_custom_transition_table_is_honoured() -> None:
     # A table that also allows loading -> unloading (not a Y cycle) may switch directly.
-    cfg = SupervisorConfig(
+    cfg = scripted(
+        lag_samples=2,
         allowed_transitions=SupervisorConfig().allowed_transitions | {(L, U)},
         out_of_order_share=0.5,
     )
@@ -366,7 +377,7 @@ def test_custom_transition_table_is_honoured() -> None:
     out = run(sup, [L] * 100 + [U] * 10)
     assert known_runs(out) == [L, U]
     # A table without travel -> unloading never outputs unloading after travel.
-    cfg = SupervisorConfig(lag_samples=0, allowed_transitions=frozenset({(T, L), (L, T), (U, T)}))
+    cfg = scripted(lag_samples=0, allowed_transitions=frozenset({(T, L), (L, T), (U, T)}))
     sup = PhaseSupervisor(cfg)
     out = run(sup, [T] * 50 + [U] * 50)
     assert phases(out) == [T] * 100
@@ -376,7 +387,7 @@ def test_custom_transition_table_is_honoured() -> None:
 
 
 def test_probabilities_as_a_list_of_non_floats_are_a_model_fault() -> None:
-    sup = PhaseSupervisor(SupervisorConfig(lag_samples=0))
+    sup = PhaseSupervisor(scripted(lag_samples=0))
     t = 0.0
     for _ in range(10):
         t += DT
@@ -388,7 +399,7 @@ def test_probabilities_as_a_list_of_non_floats_are_a_model_fault() -> None:
 
 
 def test_the_phase_belief_folds_both_travels_into_travel() -> None:
-    sup = PhaseSupervisor(SupervisorConfig(lag_samples=0))
+    sup = PhaseSupervisor(scripted(lag_samples=0))
     t = 0.0
     for _ in range(20):
         t += DT
@@ -417,7 +428,7 @@ def test_a_top_belief_of_exactly_min_confidence_takes_the_detour() -> None:
     samples = loading + unclear + unloading
 
     def run(min_confidence: float) -> tuple[PhaseSupervisor, list[SupervisedPhase]]:
-        sup = PhaseSupervisor(SupervisorConfig(lag_samples=0, min_confidence=min_confidence))
+        sup = PhaseSupervisor(scripted(lag_samples=0, min_confidence=min_confidence))
         out = [sup.step(round(k * SAMPLE_PERIOD_S, 6), p, True) for k, p in enumerate(samples)]
         return sup, out
 
@@ -437,7 +448,7 @@ def test_a_top_belief_of_exactly_min_confidence_takes_the_detour() -> None:
 def test_a_sample_without_evidence_leaves_a_belief_that_sums_to_one(belief) -> None:
     """The blind step normalises whatever belief it is given (here one that was not):
     predicted through the table, then scaled to a total of 1, each state in proportion."""
-    sup = PhaseSupervisor(SupervisorConfig(lag_samples=0))
+    sup = PhaseSupervisor(scripted(lag_samples=0))
     sup.step(0.0, [0.9, 0.05, 0.05], True)  # out of STARTING: blind steps now predict
     sup.belief = belief
     a = sup.config.transition_matrix()

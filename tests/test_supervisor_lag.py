@@ -3,6 +3,8 @@ evidence since; faults at once; placeholders at the start; flush and offline ali
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -20,19 +22,26 @@ def probs(phase: Phase, confidence: float = 0.9) -> list[float]:
     return p
 
 
-def test_the_default_decides_the_sample_two_back() -> None:
+def test_the_default_decides_the_sample_ten_back() -> None:
     sup = PhaseSupervisor()
-    assert sup.lag_samples == SupervisorConfig().lag_samples == 2
-    out = [sup.step(10.0 + i * DT, probs(T), True) for i in range(6)]
-    # two placeholders, timed two periods before the sample that arrived, then each sample
-    assert [d.t for d in out] == pytest.approx([9.96, 9.98, 10.0, 10.02, 10.04, 10.06])
-    assert [d.phase for d in out[:2]] == [X, X]
-    assert all(d.fault == FaultCode.STARTING and d.raw_phase == X for d in out[:2])
-    assert [d.phase for d in out[2:]] == [T] * 4
+    assert sup.lag_samples == SupervisorConfig().lag_samples == 10
+    out = [sup.step(10.0 + i * DT, probs(T), True) for i in range(14)]
+    # ten placeholders, timed ten periods before the sample that arrived, then each sample
+    assert [d.t for d in out] == pytest.approx([9.8 + i * DT for i in range(14)])
+    assert [d.phase for d in out[:10]] == [X] * 10
+    assert all(d.fault == FaultCode.STARTING and d.raw_phase == X for d in out[:10])
+    assert [d.phase for d in out[10:]] == [T] * 4
+
+
+# The examples below were scripted on lag 2 with the tuning before the minimum durations
+# (evidence weight 1, travel self-loop scale 0.5, no minimum): the lag's mechanics.
+SCRIPTED = SupervisorConfig(
+    lag_samples=2, evidence_weight=1.0, travel_self_loop_scale=0.5, min_travel_s=DT
+)
 
 
 def test_a_fault_acts_at_once_and_gives_up_the_samples_before_it() -> None:
-    sup = PhaseSupervisor()
+    sup = PhaseSupervisor(SCRIPTED)
     out = [sup.step(i * DT, probs(T), True) for i in range(20)]
     assert out[-1].phase == T
     # the inputs time out: the decision of this very step (about a good sample) is UNKNOWN
@@ -42,30 +51,36 @@ def test_a_fault_acts_at_once_and_gives_up_the_samples_before_it() -> None:
     d = sup.step(21 * DT, None, False, FaultCode.INPUT_TIMEOUT)
     assert d.phase == X and d.fault == FaultCode.INPUT_TIMEOUT
     # a model fault at once as well
-    sup = PhaseSupervisor()
+    sup = PhaseSupervisor(SCRIPTED)
     for i in range(20):
         sup.step(i * DT, probs(L), True)
     d = sup.step(20 * DT, [float("nan"), 0.5, 0.5], True)
     assert d.phase == X and d.fault == FaultCode.MODEL_FAULT
 
 
-def test_recovery_after_a_fault_counts_the_samples_decided() -> None:
-    cfg = SupervisorConfig(recovery_samples=5)
+def test_recovery_after_a_fault_counts_the_good_samples_arrived() -> None:
+    cfg = replace(SCRIPTED, recovery_samples=5)
     sup = PhaseSupervisor(cfg)
     steps = [(probs(T), True)] * 30 + [(None, False)] * 10 + [(probs(T), True)] * 30
     out = [sup.step(i * DT, p, ok, FaultCode.INPUT_INVALID) for i, (p, ok) in enumerate(steps)]
     first_back = next(i for i in range(40, 70) if out[i].phase != X)
-    # samples 40.. are good again; sample 40 + 4 is the fifth, decided at step 44 + lag
-    assert first_back == 44 + cfg.lag_samples
-    assert out[first_back].t == pytest.approx(44 * DT)
+    # samples 40.. are good again; sample 40 + 4 is the fifth to arrive: at lag 2 the phase
+    # comes back at that step (44), about sample 42, decided with the look-ahead 43 and 44
+    assert first_back == 44
+    assert out[first_back].t == pytest.approx(42 * DT)
+    # a lag longer than the recovery: back with the first good sample, lag steps on
+    long = PhaseSupervisor(replace(SCRIPTED, lag_samples=10, recovery_samples=5))
+    out = [long.step(i * DT, p, ok, FaultCode.INPUT_INVALID) for i, (p, ok) in enumerate(steps)]
+    first_back = next(i for i in range(40, 70) if out[i].phase != X)
+    assert first_back == 50 and out[first_back].t == pytest.approx(40 * DT)
 
 
 def test_the_smoother_enters_a_phase_on_its_first_sample_where_the_filter_is_late() -> None:
     labels = [T] * 100 + [L] * 50 + [T] * 100
     rows = [probs(p, 0.8) for p in labels]
     t = np.arange(len(labels)) * DT
-    filtered = PhaseSupervisor(SupervisorConfig(lag_samples=0)).decide_sequence(t, rows)
-    smoothed = PhaseSupervisor().decide_sequence(t, rows)
+    filtered = PhaseSupervisor(replace(SCRIPTED, lag_samples=0)).decide_sequence(t, rows)
+    smoothed = PhaseSupervisor(SCRIPTED).decide_sequence(t, rows)
     assert len(smoothed) == len(filtered) == len(labels)
     assert [d.t for d in smoothed] == pytest.approx(t.tolist())
     enter_filtered = next(i for i, d in enumerate(filtered) if d.phase == L)
@@ -83,8 +98,8 @@ def test_a_flicker_the_filter_follows_is_smoothed_away() -> None:
     # follows about as long as they last, where the filter clips their first samples.)
     rows = [probs(T, 0.9)] * 50 + [probs(L, 0.97)] + [probs(T, 0.9)] * 50
     t = np.arange(len(rows)) * DT
-    filtered = PhaseSupervisor(SupervisorConfig(lag_samples=0)).decide_sequence(t, rows)
-    smoothed = PhaseSupervisor().decide_sequence(t, rows)
+    filtered = PhaseSupervisor(replace(SCRIPTED, lag_samples=0)).decide_sequence(t, rows)
+    smoothed = PhaseSupervisor(SCRIPTED).decide_sequence(t, rows)
     assert any(d.phase == L for d in filtered)
     assert all(d.phase == T for d in smoothed)
 
@@ -104,7 +119,7 @@ def test_flush_decides_what_waits_and_reset_forgets_it() -> None:
 
 
 def test_a_clock_stepping_back_is_a_fault_at_once() -> None:
-    sup = PhaseSupervisor()
+    sup = PhaseSupervisor(SCRIPTED)
     for i in range(20):
         sup.step(100.0 + i * DT, probs(T), True)
     d = sup.step(50.0, probs(T), True)

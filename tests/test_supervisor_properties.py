@@ -148,10 +148,15 @@ def check_invariants(
     last_known = Phase.UNKNOWN  # the grammar's memory, as the header defines it
     blind = 0  # consecutive samples without evidence
     good_since_fault: int | None = None  # None: no fault yet
+    arrived_good: int | None = None  # good model outputs arrived since the last arrival fault
     low_since: float | None = None  # first sample of the current low-confidence stretch
     assert len(out) == len(samples)
     for i, d in enumerate(out):
         newest = samples[i]
+        if at_arrival[i]:
+            arrived_good = 0
+        elif arrived_good is not None and newest.probabilities is not None:
+            arrived_good += 1
         # Output is always well-formed.
         assert isinstance(d.phase, Phase) and isinstance(d.raw_phase, Phase)
         assert 0.0 <= d.confidence <= 1.0
@@ -202,7 +207,8 @@ def check_invariants(
             assert config.allows(last_known, d.phase)
             last_known = d.phase
         assert config.allows(previous, d.phase)
-        # Recovery: after a fault, a known phase needs recovery_samples good samples.
+        # Recovery: after a fault, a known phase needs recovery_samples good samples arrived
+        # (the one decided and those of its look-ahead, so at least as many in wall time).
         fault_here = bad_time or not s.inputs_valid or not s.good_probabilities or later_fault
         window_refill = s.probabilities is None and s.inputs_valid and not bad_time
         if fault_here and not (window_refill and not later_fault):
@@ -210,7 +216,7 @@ def check_invariants(
         elif good and good_since_fault is not None:
             good_since_fault += 1
         if previous == Phase.UNKNOWN and d.phase != Phase.UNKNOWN and good_since_fault is not None:
-            assert good_since_fault >= config.recovery_samples
+            assert arrived_good is not None and arrived_good >= config.recovery_samples
         # Low confidence is held for less than hold_low_confidence_s in one phase.
         if d.phase == Phase.UNKNOWN or d.fault is None:
             low_since = None
@@ -294,7 +300,7 @@ def test_reset_forgets_everything(first: list[Sample], second: list[Sample]) -> 
 @SETTINGS
 @given(
     st.sampled_from([Phase.LOADING, Phase.UNLOADING]),
-    st.integers(1, 497),  # the default forgets after 500 blind samples, the lag's 2 included
+    st.integers(1, 489),  # the default forgets after 500 blind samples, the lag's 10 included
     st.sampled_from(sorted(INPUT_FAULTS | {FaultCode.MODEL_FAULT})),
     st.floats(0.8, 1.0),
 )

@@ -1,7 +1,9 @@
 """The supervisor's decoder against a plain numpy HMM written from the module docs.
 
 The transition table (sticky self-transitions 1 - dt / mean duration under Kaldi's
-self-loop scale, the exits' shares, the grammar's drops), the initial belief, the forward
+self-loop scale, the mean less the minimum duration's walk, the exits' shares, the
+grammar's drops), the minimum durations as chains of states expanded into one dense
+matrix, the initial belief (in each chain's last state), the forward
 filter (predict, weigh by the floored scaled likelihood, normalise), the blind predict and
 the forgetting of a long fault, and the fixed-lag smoother's decision: each is computed
 here with matrices, independently of the supervisor's unrolled loops, and must agree to
@@ -9,6 +11,8 @@ rounding.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -26,6 +30,10 @@ from can_gateway.core.supervisor import (
 )
 
 DT = SAMPLE_PERIOD_S
+# The examples that script the decoder sample by sample were written on the tuning before
+# the minimum durations (evidence weight 1, travel self-loop scale 0.5, no minimum); the
+# matrices hold the shipped tuning too (the property tests draw minimums).
+SCRIPTED = {"evidence_weight": 1.0, "travel_self_loop_scale": 0.5, "min_travel_s": DT}
 T, L, U, X = Phase.TRAVEL, Phase.LOADING, Phase.UNLOADING, Phase.UNKNOWN
 E, LO, F, UN = HiddenState  # empty travel, loading, loaded (full) travel, unloading
 PHASE_OF = {E: T, LO: L, F: T, UN: U}
@@ -39,6 +47,7 @@ def reference_matrix(cfg: SupervisorConfig) -> np.ndarray:
         F: cfg.mean_travel_s,
         UN: cfg.mean_unloading_s,
     }
+    chain = dict(zip(HiddenState, reference_chains(cfg), strict=True))
     odd, redig = cfg.out_of_order_share, cfg.redig_share
     exits = {
         E: {LO: 1 - odd, UN: odd},
@@ -57,7 +66,7 @@ def reference_matrix(cfg: SupervisorConfig) -> np.ndarray:
             )
         }
         total = sum(shares.values())
-        leave = DT / mean[i] if total > 0 else 0.0
+        leave = min(DT / (mean[i] - (chain[i] - 1) * DT), 1.0) if total > 0 else 0.0
         scale = cfg.travel_self_loop_scale if PHASE_OF[i] == T else cfg.work_self_loop_scale
         if 0 < leave < 1:
             leave = leave**scale / (leave**scale + (1 - leave) ** scale)
@@ -65,6 +74,36 @@ def reference_matrix(cfg: SupervisorConfig) -> np.ndarray:
         for j, w in shares.items():
             a[i, j] += leave * (w / total)
     return a
+
+
+def reference_chains(cfg: SupervisorConfig) -> list[int]:
+    """Each hidden state's minimum in whole samples (at least one)."""
+    minimum = (cfg.min_travel_s, cfg.min_loading_s, cfg.min_travel_s, cfg.min_unloading_s)
+    return [max(1, math.floor(m / DT + 1e-6)) for m in minimum]
+
+
+def reference_hmm(cfg: SupervisorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hidden states expanded into their chains: the dense transition matrix (a chain
+    walked one state a sample, its last state with the table's row), the initial belief
+    (each state's in its chain's last), and the hidden state of each expanded one."""
+    chain = reference_chains(cfg)
+    first = np.cumsum([0, *chain[:-1]])
+    last = first + np.asarray(chain) - 1
+    a = reference_matrix(cfg)
+    big = np.zeros((sum(chain), sum(chain)))
+    for i in range(4):
+        for k in range(chain[i] - 1):
+            big[first[i] + k, first[i] + k + 1] = 1.0
+        for j in range(4):
+            big[last[i], last[i] if i == j else first[j]] += a[i, j]
+    initial = np.zeros(sum(chain))
+    initial[last] = reference_initial(cfg)
+    return big, initial, np.repeat(np.arange(4), chain)
+
+
+def fold(belief: np.ndarray, state_of: np.ndarray) -> np.ndarray:
+    """The belief per hidden state: its chain's states summed."""
+    return np.bincount(state_of, weights=belief, minlength=4)
 
 
 def reference_initial(cfg: SupervisorConfig) -> np.ndarray:
@@ -99,8 +138,29 @@ configs = st.builds(
 )
 
 
+# minimum durations up to the shortest mean they may take
+chained_configs = st.builds(
+    SupervisorConfig,
+    mean_travel_s=st.floats(0.5, 30.0),
+    mean_loading_s=st.floats(0.3, 10.0),
+    mean_unloading_s=st.floats(0.3, 10.0),
+    redig_share=st.floats(0.0, 1.0),
+    out_of_order_share=st.floats(0.0, 1.0),
+    evidence_weight=st.floats(0.1, 1.0),
+    travel_self_loop_scale=st.floats(0.05, 1.0),
+    work_self_loop_scale=st.floats(0.01, 1.0),
+    lag_samples=st.just(0),
+    min_travel_s=st.sampled_from([DT, 0.04, 0.1, 0.5]),
+    min_loading_s=st.sampled_from([DT, 0.06, 0.3]),
+    min_unloading_s=st.sampled_from([DT, 0.04, 0.3]),
+    allowed_transitions=st.sampled_from(
+        [Y_CYCLE_TRANSITIONS, Y_CYCLE_TRANSITIONS | {(L, U), (U, L)}, frozenset({(T, L), (L, T)})]
+    ),
+)
+
+
 @settings(max_examples=60, deadline=None)
-@given(configs)
+@given(st.one_of(configs, chained_configs))
 def test_the_transition_table_is_the_documented_one(cfg: SupervisorConfig) -> None:
     a = np.array(cfg.transition_matrix())
     assert np.allclose(a, reference_matrix(cfg), rtol=1e-12, atol=1e-15)
@@ -115,6 +175,8 @@ def test_the_transition_table_is_the_documented_one(cfg: SupervisorConfig) -> No
         SupervisorConfig(mean_loading_s=DT, mean_unloading_s=DT),  # leave in one sample
         SupervisorConfig(redig_share=0.0, out_of_order_share=0.0),
         SupervisorConfig(redig_share=1.0, out_of_order_share=1.0),
+        SupervisorConfig(min_loading_s=3.5, min_unloading_s=2.8),  # minimum = mean
+        SupervisorConfig(min_travel_s=DT),  # no minimum
     ],
 )
 def test_the_transition_table_of_typical_and_edge_configs(cfg: SupervisorConfig) -> None:
@@ -138,38 +200,37 @@ probability_rows = st.lists(
 
 
 @settings(max_examples=60, deadline=None)
-@given(configs, probability_rows, st.sampled_from([None, 0.0, 1e-9]))
+@given(st.one_of(configs, chained_configs), probability_rows, st.sampled_from([None, 0.0, 1e-9]))
 def test_the_forward_filter_is_predict_weigh_normalise(cfg, rows, hard_zero) -> None:
     sup = PhaseSupervisor(cfg)
-    a = reference_matrix(cfg)
-    belief = reference_initial(cfg)
+    a, belief, of = reference_hmm(cfg)
     for k, raw in enumerate(rows):
         p = [float(v) / sum(raw) for v in raw]
         if hard_zero is not None:
             p = [hard_zero if i == k % 3 else v for i, v in enumerate(p)]
             p = [v / sum(p) for v in p]
         sup.step(k * DT, p, True)
-        belief = normalised((belief @ a) * reference_evidence(cfg, p))
-        assert np.allclose(sup.belief, belief, rtol=1e-9, atol=1e-300)
-        assert np.allclose(sup.phase_belief(), [belief[0] + belief[2], belief[1], belief[3]])
+        belief = normalised((belief @ a) * reference_evidence(cfg, p)[of])
+        folded = fold(belief, of)
+        assert np.allclose(sup.belief, folded, rtol=1e-9, atol=1e-300)
+        assert np.allclose(sup.phase_belief(), [folded[0] + folded[2], folded[1], folded[3]])
 
 
 def test_without_evidence_the_belief_moves_through_the_table_then_is_forgotten() -> None:
-    cfg = SupervisorConfig(lag_samples=0, forget_after_s=0.2)  # 10 samples
+    cfg = SupervisorConfig(**SCRIPTED, lag_samples=0, forget_after_s=0.2)  # 10 samples
     sup = PhaseSupervisor(cfg)
-    a = reference_matrix(cfg)
-    belief = reference_initial(cfg)
+    a, belief, of = reference_hmm(cfg)
     t = 0.0
     for _ in range(30):
         p = [0.1, 0.8, 0.1]
         sup.step(t, p, True)
-        belief = normalised((belief @ a) * reference_evidence(cfg, p))
+        belief = normalised((belief @ a) * reference_evidence(cfg, p)[of])
         t += DT
     assert sup.phase == L
     for k in range(1, 10):  # invalid inputs: no evidence, predict only
         out = sup.step(t, None, False, FaultCode.INPUT_TIMEOUT)
         belief = normalised(belief @ a)
-        assert np.allclose(sup.belief, belief, rtol=1e-12), k
+        assert np.allclose(sup.belief, fold(belief, of), rtol=1e-12), k
         assert out.fault == FaultCode.INPUT_TIMEOUT and sup.last_known_phase == L
         t += DT
     sup.step(t, None, False, FaultCode.INPUT_TIMEOUT)  # the tenth: forgotten
@@ -204,19 +265,18 @@ def test_the_smoothed_decision_is_filter_times_backward_message(rows, lag, table
     cfg = SupervisorConfig(lag_samples=lag, min_confidence=0.0, hold_low_confidence_s=10.0, **table)
     rows = [[float(v) / sum(r) for v in r] for r in rows] + [[0.9, 0.05, 0.05]] * lag
     sup = PhaseSupervisor(cfg)
-    a = reference_matrix(cfg)
+    a, belief, of = reference_hmm(cfg)
     filtered = []
-    belief = reference_initial(cfg)
     for p in rows:
-        belief = normalised((belief @ a) * reference_evidence(cfg, p))
+        belief = normalised((belief @ a) * reference_evidence(cfg, p)[of])
         filtered.append(belief)
     decisions = [sup.step(k * DT, p, True) for k, p in enumerate(rows)][lag:]
     last = X
     for k, decision in enumerate(decisions):
-        beta = np.ones(4)
+        beta = np.ones(len(of))
         for p in reversed(rows[k + 1 : k + 1 + lag]):
-            beta = normalised(a @ (reference_evidence(cfg, p) * beta))
-        smoothed = normalised(filtered[k] * beta)
+            beta = normalised(a @ (reference_evidence(cfg, p)[of] * beta))
+        smoothed = fold(normalised(filtered[k] * beta), of)
         by_phase = {T: smoothed[0] + smoothed[2], L: smoothed[1], U: smoothed[3]}
         allowed = [ph for ph in KNOWN_PHASES if last == X or cfg.allows(last, ph)]
         assert decision.phase in allowed
@@ -254,6 +314,7 @@ SYMMETRIC = {
     "travel_self_loop_scale": 1.0,
     "work_self_loop_scale": 1.0,
     "lag_samples": 0,
+    "min_travel_s": DT,  # no minimum: a chain would tell travel apart
 }
 FLAT = [1 / 3, 1 / 3, 1 / 3]
 
@@ -317,21 +378,20 @@ def test_a_bad_setting_is_refused_naming_it_and_its_range(kwargs, message) -> No
 def test_a_long_fault_keeps_the_belief_normalised_until_it_is_forgotten(table) -> None:
     """Up to forget_after_s (10 s, 500 samples) without evidence the belief only moves
     through the table, and stays a distribution all that time."""
-    cfg = SupervisorConfig(lag_samples=0, **table)
+    cfg = SupervisorConfig(**{**SCRIPTED, **table}, lag_samples=0)
     sup = PhaseSupervisor(cfg)
-    a = reference_matrix(cfg)
-    belief = reference_initial(cfg)
+    a, belief, of = reference_hmm(cfg)
     t = 0.0
     for _ in range(50):
         sup.step(t, [0.1, 0.8, 0.1], True)
-        belief = normalised((belief @ a) * reference_evidence(cfg, [0.1, 0.8, 0.1]))
+        belief = normalised((belief @ a) * reference_evidence(cfg, [0.1, 0.8, 0.1])[of])
         t += DT
     for k in range(1, cfg.forget_after_samples):
         sup.step(t, None, False)
         belief = normalised(belief @ a)
         t += DT
         assert abs(sum(sup.belief) - 1.0) < 1e-12, k
-    assert np.allclose(sup.belief, belief, rtol=1e-9)
+    assert np.allclose(sup.belief, fold(belief, of), rtol=1e-9)
     assert sup.last_known_phase == L
     sup.step(t, None, False)
     assert np.allclose(sup.belief, reference_initial(cfg)) and sup.last_known_phase == X
@@ -342,7 +402,8 @@ def test_a_long_fault_keeps_the_belief_normalised_until_it_is_forgotten(table) -
     [
         {"lag_samples": 50},  # MAX_LAG_SAMPLES, 1 s
         {"lag_samples": 0},
-        {"mean_loading_s": DT, "mean_unloading_s": DT, "mean_travel_s": DT},
+        {"mean_loading_s": DT, "mean_unloading_s": DT, "mean_travel_s": DT, "min_travel_s": DT},
+        {"min_travel_s": 5.0, "min_loading_s": 3.5, "min_unloading_s": 2.8},  # 5 s, the means
         {"redig_share": 0.0, "out_of_order_share": 1.0},
         {"evidence_weight": 1.0, "min_confidence": 0.0},
         {"min_confidence": 1.0, "travel_self_loop_scale": 1.0, "work_self_loop_scale": 1.0},
@@ -397,18 +458,17 @@ def test_probabilities_are_checked_against_their_tolerance(p, ok: bool) -> None:
 
 
 def test_after_a_reset_a_fault_from_the_start_forgets_after_forget_after_s() -> None:
-    cfg = SupervisorConfig(lag_samples=0, forget_after_s=0.2)
+    cfg = SupervisorConfig(**SCRIPTED, lag_samples=0, forget_after_s=0.2)
     sup = PhaseSupervisor(cfg)
     sup.step(0.0, [0.1, 0.8, 0.1], True)
     sup.reset()
-    a = reference_matrix(cfg)
-    belief = reference_initial(cfg)
+    a, belief, of = reference_hmm(cfg)
     sup.step(0.0, None, False)  # the first, while starting: the belief stays the prior
-    assert np.allclose(sup.belief, belief)
+    assert np.allclose(sup.belief, fold(belief, of))
     for k in range(1, cfg.forget_after_samples):
         sup.step(k * DT, None, False)
         belief = normalised(belief @ a)
-        assert np.allclose(sup.belief, belief, rtol=1e-12), k
+        assert np.allclose(sup.belief, fold(belief, of), rtol=1e-12), k
 
 
 def test_a_timestamp_that_is_not_a_number_is_a_fault_not_a_crash_with_a_lag() -> None:
@@ -421,7 +481,7 @@ def test_the_hold_restarts_when_the_belief_came_back_in_between() -> None:
     """Unsure for 0.6 s, confident again, then unsure again: the phase is held (flagged
     LOW_CONFIDENCE) for the whole hold_low_confidence_s of the second stretch, not for
     what was left of the first."""
-    cfg = SupervisorConfig(lag_samples=0)
+    cfg = SupervisorConfig(**SCRIPTED, lag_samples=0)
     sup = PhaseSupervisor(cfg)
     sure, unsure = [0.05, 0.9, 0.05], [0.15, 0.45, 0.4]
     stretches = [(sure, 100), (unsure, 30), (sure, 50), (unsure, 120)]
@@ -449,6 +509,7 @@ def test_a_share_so_small_that_leave_times_it_underflows_still_gives_rows_of_one
         travel_self_loop_scale=1.0,
         work_self_loop_scale=1.0,
         lag_samples=0,
+        min_travel_s=DT,
         allowed_transitions=frozenset({(T, L), (L, T)}),
     )
     a = np.array(cfg.transition_matrix())

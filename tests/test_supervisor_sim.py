@@ -66,7 +66,10 @@ def supervise(argmax: np.ndarray, config: SupervisorConfig) -> np.ndarray:
 def test_clean_boundaries_cost_the_documented_delay(labels: np.ndarray, lag: int) -> None:
     # Header: with the filter alone a model at 0.9 enters a work phase one sample late and
     # leaves it on time; the smoother's look-ahead takes the sample back (on top: its lag).
-    config = SupervisorConfig(lag_samples=lag)
+    # (the tuning the header's figures were measured on: weight 1, travel scale 0.5, no minimum)
+    config = SupervisorConfig(
+        lag_samples=lag, evidence_weight=1.0, travel_self_loop_scale=0.5, min_travel_s=0.02
+    )
     supervised = supervise(labels, config)
     truth_runs, sup_runs = runs(labels), runs(supervised)
     assert [v for v, _ in sup_runs] == [v for v, _ in truth_runs]  # known from the start
@@ -82,14 +85,14 @@ def test_hesitation_and_flicker_are_reduced_without_missing_a_phase(labels: np.n
     supervised = supervise(argmax, config)
     truth_runs, raw_runs, sup_runs = runs(labels), runs(argmax), runs(supervised)
     assert len(raw_runs) > 2 * len(truth_runs)  # the surrogate really flickers
-    # Tuned on the shipped model, whose errors are long runs, the decoder follows a
-    # confident model quickly: it removes single-sample flicker inside travel and what
-    # the grammar forbids, not all 2-3 sample flicker (the old debounce did, at a cost
-    # on the real model). It still finds every true phase near its start.
-    assert len(sup_runs) < 0.75 * len(raw_runs)
+    # At the shipped weight and lag the decoder removes nearly all of the 1-3 sample
+    # flicker (48 runs for 35 true ones here, from 364 raw; at weight 1 and lag 2 it
+    # left 188) and still finds every true phase near its start, within the hesitation.
+    assert len(sup_runs) < 1.5 * len(truth_runs)
     starts = {(v, s) for v, s in sup_runs}
     for phase, start in truth_runs[1:]:
-        assert any((phase, start + d) in starts for d in range(-HESITATION, HESITATION + 2))
+        window = range(-HESITATION - 1, HESITATION + 2)
+        assert any((phase, start + d) in starts for d in window)
     raw_acc = float(np.mean(argmax == labels))
     sup_acc = float(np.mean(supervised == labels))
     assert sup_acc > raw_acc

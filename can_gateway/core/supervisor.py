@@ -8,7 +8,7 @@ knowledge of frames, windows or the model runtime. The pipeline calls
 
 The decoder is an online HMM fixed-lag smoother over the model's outputs, as in
 hybrid NN/HMM recognisers: the decision made when the sample at `t` arrives is
-about the sample `lag_samples` (2, 40 ms) before it, from the forward filter's
+about the sample `lag_samples` (10, 200 ms) before it, from the forward filter's
 belief there times the backward message of the samples since. Lag 0 is the
 forward filter alone. A fault acts at once, lag or not: while any sample not
 yet decided is faulty, the decision is UNKNOWN with that fault.
@@ -55,8 +55,10 @@ Rules, in the order `step` applies them:
    sample. Without evidence the belief only moves through the transition table.
 2. A good sample updates the belief (predict through the table, weigh by the
    evidence, normalise). After a fault, `recovery_samples` consecutive good
-   samples are needed before a known phase is output again (they update the
-   belief meanwhile); at the start, the first good sample may decide.
+   samples must have arrived before a known phase is output again: the one
+   decided and those of its look-ahead, so with a lag of 10 the first good
+   sample is decided, 10 ticks on (they update the belief meanwhile); at the
+   start, the first good sample may decide.
 3. The output phase is the phase of highest belief among those the grammar
    allows after the last known output phase (itself, or a neighbour in
    `allowed_transitions`): a model that jumps loading -> unloading makes the
@@ -73,19 +75,15 @@ Rules, in the order `step` applies them:
    all, as at power-up.
 
 Detection delay: the decisions come `lag_samples` ticks after their sample
-(40 ms); on top of it, the decoder's own. With the forward filter alone (lag 0)
-a model confident at 0.9 on each sample enters a work phase on the second
-sample of it (1 sample, 20 ms, late; 2 at 0.8, 0 at 0.99) and leaves it on the
-first travel sample; the smoother's look-ahead takes most of that back. With
-the shipped models on held-out simulator seeds the median delay of the filter
-from the true boundary is 1-2 samples (the old debounce: 4). A single confident
-sample of a work phase inside travel is not followed, nor up to 5 samples at
-0.6; longer or more confident runs are: the shipped models' errors are runs of
-4-40 samples, and stickiness that removed them would delay every true boundary.
-The lag was worth 0.01-0.05 points on the single-machine tuning seeds of the
-first round, 0.09 on the domain-randomised training runs (see `lag_samples`),
-and it is what keeps the supervised figure at or above the raw one on every
-test set of the leave-domains-out study.
+(200 ms); on top of it, the decoder's own, from the true boundary: on the
+study's training-domain runs with the shipped model, median 0.02 s into
+loading and out of either work phase, 0.04 s into unloading, p95 0.02-0.08 s
+(at lag 2, weight 1: 0.005-0.04 s, p95 0.02-0.07 s). What the lag buys is in
+`SupervisorConfig`: the model's false runs are confident for 1-34 samples, and
+only evidence after them tells them from a true phase. A run of evidence of k
+samples inside another phase's, k up to a quarter of the lag, with the run's
+phase's minimum k + lag or longer, changes no segment at all when each sample
+is confident enough (tests/test_supervisor_durations.py).
 
 Guarantees (the property tests hold the code to them): the sequence of known
 phases output, UNKNOWN removed, never has loading next to unloading (nor any
@@ -218,7 +216,41 @@ _PROBABILITY_FLOOR: Final = 1e-6  # a model's hard 0 must not make a state impos
 class SupervisorConfig:
     """Tuning of the supervisor.
 
-    Tuned with the shipped CRDNNs (crdnn_2bilstm_w25, crdnn_2lstm_w25) on simulator seeds
+    The evidence weight, the travel self-loop scale, the lag and the minimum durations
+    were tuned (2026-12-24) on the 28 training-domain runs of the leave-domains-out study
+    (can_gateway/train/leave_out.py `Plan`, its training split only, never a test run),
+    replayed as bus logs through the pipeline with the shipped default model, for the
+    event scores (analysis/segments.py) first and per-sample accuracy not below what it
+    was (`tools/supervisor_tuning.py` decides the recorded inputs again under each
+    configuration). 5.1 machine hours, 555 loadings, 524 unloadings. Before (lag 2,
+    weight 1, travel scale 0.5, no minimum, the recovery counting decided samples):
+    supervised 99.305 %, spurious work segments 6.23 per hour (32, all unloadings,
+    1-34 samples long, 22 of them 8 or fewer), F1@50 median 0.960, Y cycles within 2 %
+    on 28 of 28 runs. After: 99.337 %, 0.58 per hour (3), 0.982, 28 of 28. At the chosen
+    point (lag 10, weight 0.45, travel scale 0.8, minimum travel 0.5 s), one thing
+    changed at a time (supervised, spurious per hour, F1@50 median):
+
+    - evidence weight 1.0: 99.311 %, 3.31, 0.981; 0.35: 99.329 %, 0.39, 0.973. Weight is
+      what removes the blips: the model's false runs are confident for several samples,
+      and at weight 1 a look-ahead of 10 counts each of them ten times.
+    - lag 2: 99.211 %, 0.58, 0.961; 3: 99.288 %, 0.962; 5: 99.343 %, 0.967; 8: 99.342 %,
+      0.978; 15: 99.321 %, 0.983; 20: 99.302 %, 0.988; 30: 99.257 %, 0.993 (0.58 spurious
+      per hour throughout). 10 is the smallest lag with F1@50 >= 0.98.
+    - minimum travel none / 1.0 / 2.0 s: 99.335 / 99.337 / 99.337 %, the events alike
+      (the true travels are 2.58 s or longer). Worth little here, kept for what it
+      guarantees (a travel blip shorter than it, seen whole within the lag, does not
+      split a loading: tests/test_supervisor_durations.py).
+    - minimum loading and unloading 0.1 s: 99.332 %, 1.36, 0.977; 0.5 s: 99.294 %, 2.92,
+      0.971; 1.0 s: 99.299 %, 3.31, 0.981 (and one run's cycles off by more than 2 %).
+      They cost at every lag and weight tried: a hypothesis that enters a work phase
+      must then hold it, so a false entry the lag did not see through lasts its
+      minimum. The true ones are 1.66 s (loading) and 1.34 s (unloading) or longer; the
+      minimum stays one sample.
+    - travel self-loop scale 0.5: 99.338 %, 0.78, 0.981.
+    - the recovery counting decided samples only (as before): 99.307 %, 0.58, 0.982; with
+      a lag of 10 every fault then cost 15 samples of unknown instead of 7.
+
+    The rest was tuned with the shipped CRDNNs (crdnn_2bilstm_w25, crdnn_2lstm_w25) on simulator seeds
     100-104 only (20 cycles each, all five drivers). The mean durations and shares are
     those of these seeds' labels (travel 13.2 s, loading 3.5 s, unloading 2.8 s; 19 % of
     the exits from loaded travel are re-digs, none breaks the Y order). The rest was
@@ -227,7 +259,7 @@ class SupervisorConfig:
     - class_prior flat: the models were trained with class weights 1/4/7, which leave
       their posteriors close to flat priors; dividing by the true shares (0.81/0.115/
       0.075) gave 98.05 % against 98.77 % (bilstm, raw 98.63 %).
-    - self-loop scales (Kaldi's): travel 0.5, work phases 0.02. The model's outputs are
+    - self-loop scales (Kaldi's), then: travel 0.5, work phases 0.02. The model's outputs are
       already smooth over its 25-sample window and its errors are runs of 4-40 samples;
       sticky work phases only delay true boundaries, while a sticky travel resists false
       entries into work phases and keeps the memory of loaded vs empty travel. Supervised
@@ -244,10 +276,13 @@ class SupervisorConfig:
     out_of_order_share: float = 0.02  # exits from empty travel to unloading (against the Y order)
     # Class frequencies the model's posteriors carry: evidence = (p / prior) ** weight.
     class_prior: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
-    evidence_weight: float = 1.0
+    # The acoustic scale of hybrid recognisers: the model's outputs are windows of 25
+    # samples, so neighbouring samples are no independent evidence; over a lag of 10 at
+    # weight 1 they outvote the table (see the class docstring for the figures).
+    evidence_weight: float = 0.45
     # Kaldi's self-loop scale: the stay/leave log probabilities of a state times this
     # (1: the mean durations as they are; smaller: less sticky), for travel and work phases.
-    travel_self_loop_scale: float = 0.5
+    travel_self_loop_scale: float = 0.8
     work_self_loop_scale: float = 0.02
     min_confidence: float = 0.5
     hold_low_confidence_s: float = 1.0
@@ -255,16 +290,15 @@ class SupervisorConfig:
     forget_after_s: float = 10.0
     probability_sum_tolerance: float = 1e-3
     # Fixed-lag smoothing: each decision is about the sample `lag_samples` before the newest,
-    # with the evidence of the samples after it (0: the forward filter alone). 2 (40 ms) was
-    # chosen on the 28 training-domain runs of the leave-domains-out study (never its test
-    # runs), with its study model: supervised 99.371 % at lag 0, 99.444 at 1, 99.464 at 2,
-    # 99.462 at 3, 99.454 at 5, 99.452 at 10 (raw 99.319 %); runs below raw 14, 5, 3, 3, 2, 2
-    # of 28. The smallest lag at the best figure: every sample of lag delays the commands.
-    lag_samples: int = 2
+    # with the evidence of the samples after it (0: the forward filter alone). 10 (200 ms,
+    # the budget: docs/design.md "Decision lag") is the smallest lag whose segments reach a
+    # median F1@50 of 0.98 on the study's training-domain runs without losing per-sample
+    # accuracy (the class docstring); it was 2 (40 ms) when only accuracy counted.
+    lag_samples: int = 10
     # Minimum durations (explicit-duration decoding): a hidden state is a chain of
     # round(min / one sample) states walked one a sample, the last one with the
     # self-loop; a phase is left only after its minimum. One sample: no minimum.
-    min_travel_s: float = SAMPLE_PERIOD_S
+    min_travel_s: float = 0.5
     min_loading_s: float = SAMPLE_PERIOD_S
     min_unloading_s: float = SAMPLE_PERIOD_S
     allowed_transitions: frozenset[tuple[Phase, Phase]] = field(
@@ -495,7 +529,7 @@ class PhaseSupervisor:
         self.belief = self.config.initial_belief()
         self._last_t: float | None = None
         self._low_since: float | None = None  # first unsure sample of the current phase
-        self._good_samples = 0  # consecutive good samples since the last fault
+        self._good_samples = 0  # consecutive good samples decided since the last fault
         self._blind_samples = 0  # consecutive samples without evidence
         self._fault = FaultCode.STARTING  # reported while in an UNKNOWN mode
         self._pending: collections.deque[_Arrival] = collections.deque()  # with a lag
@@ -649,7 +683,13 @@ class PhaseSupervisor:
             self._good_samples += 1
             decided_on = self._smoothed(lookahead) if lookahead else self.belief
             candidate, belief, top_belief = self._best_allowed(decided_on)
-            event = self._classify(t, belief, top_belief)
+            # the recovery counts the good samples that arrived: the one decided and those
+            # of its look-ahead (all good, or the decision would be a fault's)
+            ahead = 0
+            for e in lookahead:
+                if e is not None:
+                    ahead += 1
+            event = self._classify(t, belief, top_belief, self._good_samples + ahead)
         if _finite(t):
             self._last_t = t
 
@@ -815,9 +855,9 @@ class PhaseSupervisor:
             top = by_phase[2]
         return best, best_belief, top
 
-    def _classify(self, t: float, belief: float, top_belief: float) -> Event:
+    def _classify(self, t: float, belief: float, top_belief: float, good: int) -> Event:
         cfg = self.config
-        if self.mode == Mode.RECOVERING and self._good_samples < cfg.recovery_samples:
+        if self.mode == Mode.RECOVERING and good < cfg.recovery_samples:
             return Event.PENDING
         if belief >= cfg.min_confidence:
             return Event.CONFIDENT

@@ -461,7 +461,13 @@ def supervise(
             candidate = best
             belief = best_belief
             # classify
-            if mode == RECOVERING and good < recovery:
+            # the recovery counts the good samples that arrived: this one and its look-ahead
+            arrived = good
+            if use_lookahead:
+                for q in range(lag):
+                    if pend_i[q, P_HAS_PROBS] != 0:
+                        arrived += 1
+            if mode == RECOVERING and arrived < recovery:
                 event = PENDING
             elif belief >= min_conf:
                 event = CONFIDENT

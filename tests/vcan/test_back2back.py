@@ -165,16 +165,19 @@ def test_gateway_back_to_back(bus_settings: Settings, model_path: Path) -> None:
     outcomes = collections.Counter((d["phase"], d["fault"]) for d in live)
     assert {d["phase"] for d in live} >= {"travel", "loading"}, outcomes
     replayed: list[dict] = []
+    replaying = build_pipeline(bus_settings, model_path)
     replay_frames(
-        build_pipeline(bus_settings, model_path),
+        replaying,
         received,
         on_decision=replayed.append,
         start_t=start_tick[0] - 0.02,
     )
     # replay stops at the last frame; live ticked on for the 0.3 s after it
-    # (it waited for the gateway to read every frame, so count the ticks up to the last frame)
+    # (it waited for the gateway to read every frame, so count the ticks up to the last frame;
+    # the last supervisor-lag samples before it are decided only by ticks after it)
     up_to_last_frame = sum(d["t"] <= received[-1].t for d in live)
-    assert up_to_last_frame - 2 <= len(replayed) <= len(live)
+    lag = replaying.supervisor.lag_samples
+    assert up_to_last_frame - lag <= len(replayed) <= len(live)
     assert live[: len(replayed)] == replayed
 
     # What a third party on the bus reads: the gateway's J1939 Address Claimed first; no
