@@ -237,3 +237,21 @@ def test_with_minimums_the_grammar_holds_and_faults_act_at_once(
             lo, hi = max(0, i - 200), i + 200
             assert d.phase in evidence[lo:hi]
     assert np.all(np.diff([d.t for d in decided]) > 0)
+
+
+@pytest.mark.parametrize(
+    "belief",
+    [(0.0, 0.0, 0.0, 0.0), (math.inf, 0.0, 0.0, 0.0), (math.nan, 0.5, 0.5, 0.0)],
+)
+@pytest.mark.parametrize("minimum", [DT, 0.5])
+def test_a_belief_that_cannot_be_normalised_starts_over_from_the_prior(belief, minimum) -> None:
+    """The guard the floor makes unreachable from real input: a belief of zeros, an infinite
+    or a NaN one, predicted without evidence, is the initial belief again, never a division
+    by zero or a NaN carried on; with chains and without."""
+    cfg = SupervisorConfig(lag_samples=0, min_travel_s=minimum)
+    sup = PhaseSupervisor(cfg)
+    sup.step(0.0, probs(T, 0.9), True)  # out of STARTING: blind steps now predict
+    sup.belief = belief
+    sup.step(DT, None, False, FaultCode.INPUT_TIMEOUT)
+    assert sup.belief == pytest.approx(cfg.initial_belief(), rel=1e-15)
+    assert all(math.isfinite(b) for b in sup.belief)
