@@ -8,7 +8,7 @@ knowledge of frames, windows or the model runtime. The pipeline calls
 
 The decoder is an online HMM fixed-lag smoother over the model's outputs, as in
 hybrid NN/HMM recognisers: the decision made when the sample at `t` arrives is
-about the sample `lag_samples` (2, 40 ms) before it, from the forward filter's
+about the sample `lag_samples` (10, 200 ms) before it, from the forward filter's
 belief there times the backward message of the samples since. Lag 0 is the
 forward filter alone. A fault acts at once, lag or not: while any sample not
 yet decided is faulty, the decision is UNKNOWN with that fault.
@@ -26,6 +26,16 @@ Travel and work phases have their own `*_self_loop_scale` (Kaldi's self-loop
 scale): the durations give the shape of the table, the scales how much the
 model's own smoothness is trusted. The evidence of a sample is the model's
 scaled likelihood (p(class | x) / `class_prior`) ** `evidence_weight`.
+
+Minimum durations (explicit-duration decoding, the expanded-state form of a
+semi-Markov model): each hidden state is a chain of `min_*_s` / 20 ms states
+walked one a sample, the last one with the self-loop, which takes the rest of
+the mean duration. A phase is left only after its minimum, so every hypothesis
+that enters it must hold it that long: a run of evidence too short for its
+phase's minimum, seen whole within the lag, is outweighed by the evidence after
+it and changes no segment of the output, and a loading shorter than its
+minimum does not make the travel after it loaded. A minimum of one sample is
+none (the chains are the four states).
 
 Tables:
 
@@ -45,8 +55,10 @@ Rules, in the order `step` applies them:
    sample. Without evidence the belief only moves through the transition table.
 2. A good sample updates the belief (predict through the table, weigh by the
    evidence, normalise). After a fault, `recovery_samples` consecutive good
-   samples are needed before a known phase is output again (they update the
-   belief meanwhile); at the start, the first good sample may decide.
+   samples must have arrived before a known phase is output again: the one
+   decided and those of its look-ahead, so with a lag of 10 the first good
+   sample is decided, 10 ticks on (they update the belief meanwhile); at the
+   start, the first good sample may decide.
 3. The output phase is the phase of highest belief among those the grammar
    allows after the last known output phase (itself, or a neighbour in
    `allowed_transitions`): a model that jumps loading -> unloading makes the
@@ -63,19 +75,15 @@ Rules, in the order `step` applies them:
    all, as at power-up.
 
 Detection delay: the decisions come `lag_samples` ticks after their sample
-(40 ms); on top of it, the decoder's own. With the forward filter alone (lag 0)
-a model confident at 0.9 on each sample enters a work phase on the second
-sample of it (1 sample, 20 ms, late; 2 at 0.8, 0 at 0.99) and leaves it on the
-first travel sample; the smoother's look-ahead takes most of that back. With
-the shipped models on held-out simulator seeds the median delay of the filter
-from the true boundary is 1-2 samples (the old debounce: 4). A single confident
-sample of a work phase inside travel is not followed, nor up to 5 samples at
-0.6; longer or more confident runs are: the shipped models' errors are runs of
-4-40 samples, and stickiness that removed them would delay every true boundary.
-The lag was worth 0.01-0.05 points on the single-machine tuning seeds of the
-first round, 0.09 on the domain-randomised training runs (see `lag_samples`),
-and it is what keeps the supervised figure at or above the raw one on every
-test set of the leave-domains-out study.
+(200 ms); on top of it, the decoder's own, from the true boundary: on the
+study's training-domain runs with the shipped model, median 0.02 s into
+loading and out of either work phase, 0.04 s into unloading, p95 0.02-0.08 s
+(at lag 2, weight 1: 0.005-0.04 s, p95 0.02-0.07 s). What the lag buys is in
+`SupervisorConfig`: the model's false runs are confident for 1-34 samples, and
+only evidence after them tells them from a true phase. A run of evidence of k
+samples inside another phase's, k up to a quarter of the lag, with the run's
+phase's minimum k + lag or longer, changes no segment at all when each sample
+is confident enough (tests/test_supervisor_durations.py).
 
 Guarantees (the property tests hold the code to them): the sequence of known
 phases output, UNKNOWN removed, never has loading next to unloading (nor any
@@ -199,6 +207,7 @@ MODE_TRANSITIONS: Final[dict[tuple[Mode, Event], Mode]] = {
 }
 
 MAX_LAG_SAMPLES: Final = 50  # 1 s: a longer lag would make the commands too late to act on
+MAX_MIN_DURATION_S: Final = 5.0  # a phase's minimum duration: its chain of 250 states at most
 _PHASE_MODES: Final = frozenset({Mode.TRACKING, Mode.HOLDING})
 _PROBABILITY_FLOOR: Final = 1e-6  # a model's hard 0 must not make a state impossible for good
 
@@ -207,7 +216,41 @@ _PROBABILITY_FLOOR: Final = 1e-6  # a model's hard 0 must not make a state impos
 class SupervisorConfig:
     """Tuning of the supervisor.
 
-    Tuned with the shipped CRDNNs (crdnn_2bilstm_w25, crdnn_2lstm_w25) on simulator seeds
+    The evidence weight, the travel self-loop scale, the lag and the minimum durations
+    were tuned (2026-12-24) on the 28 training-domain runs of the leave-domains-out study
+    (can_gateway/train/leave_out.py `Plan`, its training split only, never a test run),
+    replayed as bus logs through the pipeline with the shipped default model, for the
+    event scores (analysis/segments.py) first and per-sample accuracy not below what it
+    was (`tools/supervisor_tuning.py` decides the recorded inputs again under each
+    configuration). 5.1 machine hours, 555 loadings, 524 unloadings. Before (lag 2,
+    weight 1, travel scale 0.5, no minimum, the recovery counting decided samples):
+    supervised 99.305 %, spurious work segments 6.23 per hour (32, all unloadings,
+    1-34 samples long, 22 of them 8 or fewer), F1@50 median 0.960, Y cycles within 2 %
+    on 28 of 28 runs. After: 99.337 %, 0.58 per hour (3), 0.982, 28 of 28. At the chosen
+    point (lag 10, weight 0.45, travel scale 0.8, minimum travel 0.5 s), one thing
+    changed at a time (supervised, spurious per hour, F1@50 median):
+
+    - evidence weight 1.0: 99.311 %, 3.31, 0.981; 0.35: 99.329 %, 0.39, 0.973. Weight is
+      what removes the blips: the model's false runs are confident for several samples,
+      and at weight 1 a look-ahead of 10 counts each of them ten times.
+    - lag 2: 99.211 %, 0.58, 0.961; 3: 99.288 %, 0.962; 5: 99.343 %, 0.967; 8: 99.342 %,
+      0.978; 15: 99.321 %, 0.983; 20: 99.302 %, 0.988; 30: 99.257 %, 0.993 (0.58 spurious
+      per hour throughout). 10 is the smallest lag with F1@50 >= 0.98.
+    - minimum travel none / 1.0 / 2.0 s: 99.335 / 99.337 / 99.337 %, the events alike
+      (the true travels are 2.58 s or longer). Worth little here, kept for what it
+      guarantees (a travel blip shorter than it, seen whole within the lag, does not
+      split a loading: tests/test_supervisor_durations.py).
+    - minimum loading and unloading 0.1 s: 99.332 %, 1.36, 0.977; 0.5 s: 99.294 %, 2.92,
+      0.971; 1.0 s: 99.299 %, 3.31, 0.981 (and one run's cycles off by more than 2 %).
+      They cost at every lag and weight tried: a hypothesis that enters a work phase
+      must then hold it, so a false entry the lag did not see through lasts its
+      minimum. The true ones are 1.66 s (loading) and 1.34 s (unloading) or longer; the
+      minimum stays one sample.
+    - travel self-loop scale 0.5: 99.338 %, 0.78, 0.981.
+    - the recovery counting decided samples only (as before): 99.307 %, 0.58, 0.982; with
+      a lag of 10 every fault then cost 15 samples of unknown instead of 7.
+
+    The rest was tuned with the shipped CRDNNs (crdnn_2bilstm_w25, crdnn_2lstm_w25) on simulator seeds
     100-104 only (20 cycles each, all five drivers). The mean durations and shares are
     those of these seeds' labels (travel 13.2 s, loading 3.5 s, unloading 2.8 s; 19 % of
     the exits from loaded travel are re-digs, none breaks the Y order). The rest was
@@ -216,7 +259,7 @@ class SupervisorConfig:
     - class_prior flat: the models were trained with class weights 1/4/7, which leave
       their posteriors close to flat priors; dividing by the true shares (0.81/0.115/
       0.075) gave 98.05 % against 98.77 % (bilstm, raw 98.63 %).
-    - self-loop scales (Kaldi's): travel 0.5, work phases 0.02. The model's outputs are
+    - self-loop scales (Kaldi's), then: travel 0.5, work phases 0.02. The model's outputs are
       already smooth over its 25-sample window and its errors are runs of 4-40 samples;
       sticky work phases only delay true boundaries, while a sticky travel resists false
       entries into work phases and keeps the memory of loaded vs empty travel. Supervised
@@ -233,10 +276,13 @@ class SupervisorConfig:
     out_of_order_share: float = 0.02  # exits from empty travel to unloading (against the Y order)
     # Class frequencies the model's posteriors carry: evidence = (p / prior) ** weight.
     class_prior: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
-    evidence_weight: float = 1.0
+    # The acoustic scale of hybrid recognisers: the model's outputs are windows of 25
+    # samples, so neighbouring samples are no independent evidence; over a lag of 10 at
+    # weight 1 they outvote the table (see the class docstring for the figures).
+    evidence_weight: float = 0.45
     # Kaldi's self-loop scale: the stay/leave log probabilities of a state times this
     # (1: the mean durations as they are; smaller: less sticky), for travel and work phases.
-    travel_self_loop_scale: float = 0.5
+    travel_self_loop_scale: float = 0.8
     work_self_loop_scale: float = 0.02
     min_confidence: float = 0.5
     hold_low_confidence_s: float = 1.0
@@ -244,12 +290,17 @@ class SupervisorConfig:
     forget_after_s: float = 10.0
     probability_sum_tolerance: float = 1e-3
     # Fixed-lag smoothing: each decision is about the sample `lag_samples` before the newest,
-    # with the evidence of the samples after it (0: the forward filter alone). 2 (40 ms) was
-    # chosen on the 28 training-domain runs of the leave-domains-out study (never its test
-    # runs), with its study model: supervised 99.371 % at lag 0, 99.444 at 1, 99.464 at 2,
-    # 99.462 at 3, 99.454 at 5, 99.452 at 10 (raw 99.319 %); runs below raw 14, 5, 3, 3, 2, 2
-    # of 28. The smallest lag at the best figure: every sample of lag delays the commands.
-    lag_samples: int = 2
+    # with the evidence of the samples after it (0: the forward filter alone). 10 (200 ms,
+    # the budget: docs/design.md "Decision lag") is the smallest lag whose segments reach a
+    # median F1@50 of 0.98 on the study's training-domain runs without losing per-sample
+    # accuracy (the class docstring); it was 2 (40 ms) when only accuracy counted.
+    lag_samples: int = 10
+    # Minimum durations (explicit-duration decoding): a hidden state is a chain of
+    # round(min / one sample) states walked one a sample, the last one with the
+    # self-loop; a phase is left only after its minimum. One sample: no minimum.
+    min_travel_s: float = 0.5
+    min_loading_s: float = SAMPLE_PERIOD_S
+    min_unloading_s: float = SAMPLE_PERIOD_S
     allowed_transitions: frozenset[tuple[Phase, Phase]] = field(
         default_factory=lambda: Y_CYCLE_TRANSITIONS
     )
@@ -259,6 +310,15 @@ class SupervisorConfig:
             _require(
                 _finite_at_least(getattr(self, name), SAMPLE_PERIOD_S),
                 f"{name} must be >= one sample ({SAMPLE_PERIOD_S} s)",
+            )
+        for phase in ("travel", "loading", "unloading"):
+            low, mean = getattr(self, f"min_{phase}_s"), getattr(self, f"mean_{phase}_s")
+            _require(
+                _finite_at_least(low, SAMPLE_PERIOD_S)
+                and low <= MAX_MIN_DURATION_S
+                and low <= mean,
+                f"min_{phase}_s must be in [{SAMPLE_PERIOD_S}, {MAX_MIN_DURATION_S}] s"
+                f" and <= mean_{phase}_s",
             )
         for name in ("redig_share", "out_of_order_share"):
             value = getattr(self, name)
@@ -307,13 +367,25 @@ class SupervisorConfig:
             return True
         return (from_phase, to_phase) in self.allowed_transitions
 
+    def duration_samples(self) -> tuple[int, int, int, int]:
+        """The minimum duration of each hidden state in samples: its chain's length."""
+        travel, loading, unloading = (  # whole samples within the minimum (so <= the mean)
+            max(1, math.floor(s / SAMPLE_PERIOD_S + 1e-6))
+            for s in (self.min_travel_s, self.min_loading_s, self.min_unloading_s)
+        )
+        return (travel, loading, travel, unloading)
+
     @property
     def forget_after_samples(self) -> int:
         """Samples without evidence after which the belief and the last phase are forgotten."""
         return max(1, math.ceil(self.forget_after_s / SAMPLE_PERIOD_S - 1e-9))
 
     def transition_matrix(self) -> tuple[tuple[float, ...], ...]:
-        """a[i][j] = P(hidden state j at the next sample | state i now), rows sum to 1."""
+        """a[i][j] = P(hidden state j at the next sample | state i now), rows sum to 1.
+
+        With minimum durations, the row of state i is that of the last state of its
+        chain (a[i][i] its self-loop, a[i][j] its exit to the first state of j's chain),
+        the mean durations kept: the self-loop's mean is the mean less the minimum."""
         stay = {
             HiddenState.EMPTY_TRAVEL: self.mean_travel_s,
             HiddenState.LOADING: self.mean_loading_s,
@@ -321,6 +393,7 @@ class SupervisorConfig:
             HiddenState.UNLOADING: self.mean_unloading_s,
         }
         redig, odd = self.redig_share, self.out_of_order_share
+        chain = self.duration_samples()
         s = HiddenState
         # Unnormalised shares of each state's exits; a share the table forbids is dropped.
         exits: dict[HiddenState, dict[HiddenState, float]] = {
@@ -337,7 +410,10 @@ class SupervisorConfig:
                 if w > 0.0 and self.allows(STATE_PHASE[i], STATE_PHASE[j])
             }
             total = sum(shares.values())
-            leave = SAMPLE_PERIOD_S / stay[i] if total > 0.0 else 0.0
+            # The chain's first `chain - 1` samples are walked for sure; the self-loop
+            # takes the rest of the mean (mean >= minimum: at least one sample).
+            tail_mean = stay[i] - (chain[i] - 1) * SAMPLE_PERIOD_S
+            leave = min(SAMPLE_PERIOD_S / tail_mean, 1.0) if total > 0.0 else 0.0
             scale = (
                 self.travel_self_loop_scale
                 if STATE_PHASE[i] == Phase.TRAVEL
@@ -407,6 +483,32 @@ class PhaseSupervisor:
         cfg = self.config
         # The 4x4 transition matrix, row-major, for an unrolled predict (no numpy per sample).
         self._a = tuple(v for row in cfg.transition_matrix() for v in row)
+        # Each hidden state a chain of its minimum duration in samples (one: no minimum),
+        # the chains end to end in one belief vector. _first / _last: each chain's first
+        # and last state; _inflow[j]: the (last state of chain i, a[i][j]) pairs that enter
+        # chain j, i in order, zeros left out (adding 0.0 changes no sum), the self-loop
+        # among them only for a chain of one.
+        chain = cfg.duration_samples()
+        self._chain = chain
+        self._first = tuple(sum(chain[:i]) for i in range(len(chain)))
+        self._last = tuple(f + c - 1 for f, c in zip(self._first, chain, strict=True))
+        self._inflow = tuple(
+            tuple(
+                (self._last[i], self._a[4 * i + j])
+                for i in range(len(chain))
+                if self._a[4 * i + j] != 0.0 and (i != j or chain[j] == 1)
+            )
+            for j in range(len(chain))
+        )
+        # _exits[i]: (a[i][j], the state its backward message comes from) for each j.
+        self._exits = tuple(
+            tuple(
+                (self._a[4 * i + j], self._last[i] if i == j else self._first[j])
+                for j in range(len(chain))
+                if self._a[4 * i + j] != 0.0
+            )
+            for i in range(len(chain))
+        )
         self._inverse_prior = tuple(1.0 / p for p in cfg.class_prior)
         self._weight = cfg.evidence_weight
         self._forget_after = cfg.forget_after_samples
@@ -424,14 +526,37 @@ class PhaseSupervisor:
         self.mode = Mode.STARTING
         self.phase = Phase.UNKNOWN
         self.last_known_phase = Phase.UNKNOWN  # the grammar's memory across UNKNOWN
-        self.belief: tuple[float, ...] = self.config.initial_belief()
+        self.belief = self.config.initial_belief()
         self._last_t: float | None = None
         self._low_since: float | None = None  # first unsure sample of the current phase
-        self._good_samples = 0  # consecutive good samples since the last fault
+        self._good_samples = 0  # consecutive good samples decided since the last fault
         self._blind_samples = 0  # consecutive samples without evidence
         self._fault = FaultCode.STARTING  # reported while in an UNKNOWN mode
         self._pending: collections.deque[_Arrival] = collections.deque()  # with a lag
         self._last_arrival_t: float | None = None
+
+    @property
+    def belief(self) -> tuple[float, ...]:
+        """The decoder's belief per hidden state (each chain's states summed)."""
+        return self._belief
+
+    @belief.setter
+    def belief(self, belief: Sequence[float]) -> None:
+        """A belief per hidden state, each in its chain's last state (its minimum served),
+        as at the start and after a forget."""
+        states = [0.0] * (self._last[-1] + 1)
+        for i, b in zip(self._last, belief, strict=True):
+            states[i] = b
+        self._states = states
+        self._belief = tuple(belief)
+
+    def _set_states(self, states: list[float]) -> None:
+        self._states = states
+        if len(states) == len(self._chain):  # no minimum anywhere: the chains are the states
+            self._belief = tuple(states)
+            return
+        f = self._first
+        self._belief = tuple(_sum(states[f[i] : f[i] + n]) for i, n in enumerate(self._chain))
 
     @property
     def lag_samples(self) -> int:
@@ -558,7 +683,13 @@ class PhaseSupervisor:
             self._good_samples += 1
             decided_on = self._smoothed(lookahead) if lookahead else self.belief
             candidate, belief, top_belief = self._best_allowed(decided_on)
-            event = self._classify(t, belief, top_belief)
+            # the recovery counts the good samples that arrived: the one decided and those
+            # of its look-ahead (all good, or the decision would be a fault's)
+            ahead = 0
+            for e in lookahead:
+                if e is not None:
+                    ahead += 1
+            event = self._classify(t, belief, top_belief, self._good_samples + ahead)
         if _finite(t):
             self._last_t = t
 
@@ -596,16 +727,24 @@ class PhaseSupervisor:
 
     # -- helpers -------------------------------------------------------------
 
-    def _predict(self) -> tuple[float, float, float, float]:
-        """The belief one sample later, before any evidence."""
-        b0, b1, b2, b3 = self.belief
-        a = self._a
-        return (
-            b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12],
-            b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13],
-            b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14],
-            b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15],
-        )
+    def _predict(self) -> list[float]:
+        """The belief per state one sample later, before any evidence: each chain's
+        states move one on, its last one stays by its self-loop, its first one takes the
+        exits of the chains' last states."""
+        states = self._states
+        out: list[float] = []
+        for j, n in enumerate(self._chain):
+            inflow = 0.0
+            for i, a in self._inflow[j]:
+                inflow += states[i] * a
+            if n == 1:
+                out.append(inflow)
+                continue
+            f = self._first[j]
+            out.append(inflow)
+            out.extend(states[f : f + n - 2])
+            out.append(states[f + n - 2] + states[f + n - 1] * self._a[5 * j])
+        return out
 
     def _evidence(self, probs: list[float]) -> tuple[float, float, float, float]:
         """A sample's scaled likelihood per hidden state: (p / prior) ** evidence_weight."""
@@ -622,19 +761,22 @@ class PhaseSupervisor:
 
     def _update(self, evidence: tuple[float, float, float, float]) -> None:
         """One forward-filter step with the sample's evidence."""
-        e0, e1, e2, e3 = evidence
-        b0, b1, b2, b3 = self.belief
-        a = self._a  # predict (as _predict, inline: this runs every sample), then weigh
-        c0 = (b0 * a[0] + b1 * a[4] + b2 * a[8] + b3 * a[12]) * e0
-        c1 = (b0 * a[1] + b1 * a[5] + b2 * a[9] + b3 * a[13]) * e1
-        c2 = (b0 * a[2] + b1 * a[6] + b2 * a[10] + b3 * a[14]) * e2
-        c3 = (b0 * a[3] + b1 * a[7] + b2 * a[11] + b3 * a[15]) * e3
-        total = c0 + c1 + c2 + c3
-        if total > 0.0 and total < math.inf:  # always, with the floor; _set_belief is the slow way
-            scale = 1.0 / total
-            self.belief = (c0 * scale, c1 * scale, c2 * scale, c3 * scale)
+        predicted = self._predict()
+        if len(predicted) == 4:  # chains of one: unrolled, this runs every sample
+            e0, e1, e2, e3 = evidence
+            weighed = [
+                predicted[0] * e0,
+                predicted[1] * e1,
+                predicted[2] * e2,
+                predicted[3] * e3,
+            ]
         else:
-            self._set_belief(c0, c1, c2, c3)
+            weighed = []
+            for j, n in enumerate(self._chain):
+                e = evidence[j]
+                f = self._first[j]
+                weighed.extend([x * e for x in predicted[f : f + n]])
+        self._normalise(weighed)
         self._blind_samples = 0
 
     def _predict_blind(self) -> None:
@@ -644,41 +786,55 @@ class PhaseSupervisor:
             self.belief = self.config.initial_belief()
             self.last_known_phase = Phase.UNKNOWN
             return
-        self._set_belief(*self._predict())
+        self._normalise(self._predict())
 
-    def _set_belief(self, b0: float, b1: float, b2: float, b3: float) -> None:
-        """Normalised, so that the belief never under- or overflows."""
-        total = b0 + b1 + b2 + b3
-        if not (total > 0.0 and math.isfinite(total)):  # cannot happen with the floor; be safe
+    def _normalise(self, states: list[float]) -> None:
+        """Scaled to a total of 1, so that the belief never under- or overflows."""
+        total = _sum(states)
+        if not (total > 0.0 and total < math.inf):  # cannot happen with the floor; be safe
             self.belief = self.config.initial_belief()
             return
         scale = 1.0 / total
-        self.belief = (b0 * scale, b1 * scale, b2 * scale, b3 * scale)
+        self._set_states([x * scale for x in states])
 
     def _smoothed(
         self, lookahead: tuple[tuple[float, float, float, float] | None, ...]
     ) -> tuple[float, ...]:
         """The filtered belief times the backward message of the samples after it
-        (a sample without evidence only moves through the table), normalised."""
-        a = self._a
-        b0 = b1 = b2 = b3 = 1.0
+        (a sample without evidence only moves through the table), normalised, per hidden
+        state. In a chain the message of a state is that of the next one (the way is
+        sure); the last state's is the table's row."""
+        chain, first, last = self._chain, self._first, self._last
+        n_states = last[-1] + 1
+        beta = [1.0] * n_states
         for e in reversed(lookahead):
             if e is not None:
-                b0, b1, b2, b3 = b0 * e[0], b1 * e[1], b2 * e[2], b3 * e[3]
-            b0, b1, b2, b3 = (
-                a[0] * b0 + a[1] * b1 + a[2] * b2 + a[3] * b3,
-                a[4] * b0 + a[5] * b1 + a[6] * b2 + a[7] * b3,
-                a[8] * b0 + a[9] * b1 + a[10] * b2 + a[11] * b3,
-                a[12] * b0 + a[13] * b1 + a[14] * b2 + a[15] * b3,
-            )
-            total = b0 + b1 + b2 + b3  # > 0: the evidence has a floor
-            b0, b1, b2, b3 = b0 / total, b1 / total, b2 / total, b3 / total
-        f0, f1, f2, f3 = self.belief
-        c0, c1, c2, c3 = f0 * b0, f1 * b1, f2 * b2, f3 * b3
-        total = c0 + c1 + c2 + c3
+                weighed: list[float] = []
+                for j, n in enumerate(chain):
+                    ej = e[j]
+                    f = first[j]
+                    weighed.extend([x * ej for x in beta[f : f + n]])
+                beta = weighed
+            moved: list[float] = []
+            for i, n in enumerate(chain):
+                f = first[i]
+                moved.extend(beta[f + 1 : f + n])
+                h = 0.0
+                for a, k in self._exits[i]:
+                    h += a * beta[k]
+                moved.append(h)
+            total = _sum(moved)  # > 0: the evidence has a floor
+            beta = [x / total for x in moved]
+        states = self._states
+        c = [f * b for f, b in zip(states, beta, strict=True)]
+        total = _sum(c)
         if not (total > 0.0 and math.isfinite(total)):
             return self.belief  # cannot happen with the floor; the filter alone is safe
-        return (c0 / total, c1 / total, c2 / total, c3 / total)
+        if n_states == len(chain):
+            return tuple(x / total for x in c)
+        return tuple(
+            _sum([x / total for x in c[f : f + n]]) for f, n in zip(first, chain, strict=True)
+        )
 
     def _best_allowed(self, belief: tuple[float, ...]) -> tuple[Phase, float, float]:
         """(the phase of highest `belief` the grammar allows after the last known phase,
@@ -699,9 +855,9 @@ class PhaseSupervisor:
             top = by_phase[2]
         return best, best_belief, top
 
-    def _classify(self, t: float, belief: float, top_belief: float) -> Event:
+    def _classify(self, t: float, belief: float, top_belief: float, good: int) -> Event:
         cfg = self.config
-        if self.mode == Mode.RECOVERING and self._good_samples < cfg.recovery_samples:
+        if self.mode == Mode.RECOVERING and good < cfg.recovery_samples:
             return Event.PENDING
         if belief >= cfg.min_confidence:
             return Event.CONFIDENT
@@ -757,6 +913,14 @@ class PhaseSupervisor:
         if not given and self.mode in (Mode.STARTING, Mode.RECOVERING):
             return None  # the window is still (re)filling: not a new fault, not a good sample
         return FaultCode.MODEL_FAULT
+
+
+def _sum(values: Sequence[float]) -> float:
+    """Left to right from 0.0, as the kernel adds (sum() may compensate, and then differ)."""
+    total = 0.0
+    for x in values:
+        total += x
+    return total
 
 
 def _finite(value: float) -> bool:
