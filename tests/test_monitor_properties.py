@@ -469,3 +469,32 @@ _VALUES = {
     HYD: {"BucketCylPressureDiff": 20.0, "BoomCylPressureDiff": 80.0},
     DRV: {"VehicleSpeed": 8.0, "DriveCircuitPressureDiff": 120.0, "DirectionSelector": 1.0},
 }
+
+
+def test_the_watched_messages_are_the_specs_in_their_order():
+    specs = default_message_specs()
+    assert InputMonitor(specs).watched_messages == tuple(specs)
+
+
+def test_a_run_of_frames_without_a_sample_books_only_the_frames():
+    """A steady run that ends before its first tick: frames booked, no sample counted."""
+    plain = _run_both([("good_cycles", 12, 0, 0, None)], 1)
+    assert plain is not None
+    from can_gateway.core.monitor import SteadyBooking
+
+    monitor = InputMonitor(default_message_specs())
+    for t, _, results in timeline([("good_cycles", 12, 0, 0, None)]):
+        for name, result in results:
+            monitor.on_frame(t, name, result)
+        monitor.sample(t)
+    state = monitor.steady_state()
+    before = monitor.counters()
+    t = max(state.last_valid_t.values()) + 0.02
+    counter = (state.last_counter[HYD] + 1) % 16
+    monitor.book_steady_run([SteadyBooking(HYD, 1, counter, t, _VALUES[HYD])], t, 0)
+    after = monitor.counters()
+    assert after["frames"] == before["frames"] + 1
+    assert after["accepted"] == before["accepted"] + 1
+    assert after.get("sample.valid") == before.get("sample.valid")
+    assert monitor.steady_state().clean_samples == state.clean_samples
+    assert monitor.status(HYD).last_valid_t == t

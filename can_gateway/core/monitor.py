@@ -513,6 +513,9 @@ class InputMonitor:
         """The state a steady run starts from (replay/steady.py), or None unless every message
         is in the one accept_steady books and sample() takes: VALID with a full window of
         good checks, its last frame good and no bad one since the last sample."""
+        last_frame_t = self._last_frame_t
+        if last_frame_t is None:  # no frame yet (every message is then NO_DATA too)
+            return None
         last_counter: dict[str, int] = {}
         last_valid_t: dict[str, float] = {}
         timeout_s: dict[str, float] = {}
@@ -532,10 +535,8 @@ class InputMonitor:
             last_valid_t[name] = rx.last_valid_t
             timeout_s[name] = rx.timeout_s
             values.update(rx.values)
-        if self._last_frame_t is None:
-            return None
         return SteadyState(
-            last_counter, last_valid_t, timeout_s, values, self._last_frame_t, self._clean_samples
+            last_counter, last_valid_t, timeout_s, values, last_frame_t, self._clean_samples
         )
 
     def book_steady_run(
