@@ -10,19 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from can_gateway.sim.buslog import write_bus_log, write_truth_csv
-from can_gateway.sim.simulate import simulate
+from tests.test_adapt import _write_sim
 
 pytestmark = pytest.mark.torch
-
-
-def _write_sim(directory: Path, cycles: int, seed: int) -> tuple[Path, Path]:
-    directory.mkdir(parents=True, exist_ok=True)
-    sim = simulate(cycles, seed)
-    log, truth = directory / "bus.log", directory / "truth.csv"
-    write_bus_log(sim, log)
-    write_truth_csv(sim, truth)
-    return log, truth
 
 
 @pytest.fixture(scope="module")

@@ -572,23 +572,7 @@ class Pipeline:
                 if ood:
                     fault = FaultCode.OUT_OF_DISTRIBUTION
             window_row = self.feed.push(row_values, row)
-            speed = row_values[self._speed_index]
-            self._update_accel(speed)
-            network = self._take_network()
-            return PreparedTick(
-                t,
-                sample_t,
-                True,
-                fault,
-                window_row,
-                speed,
-                self._accel,
-                row_values[self._boom_index],
-                _DIRECTIONS.get(row_values[self._direction_index], Direction.NOT_AVAILABLE),
-                bus_fault,
-                ood,
-                network,
-            )
+            return self._valid_tick(t, sample_t, fault, window_row, row_values, bus_fault, ood)
         self.reset_inputs()
         return PreparedTick(
             t,
@@ -644,8 +628,6 @@ class Pipeline:
         guard = self.ood_guard
         counters = self.counters
         period, delay = self.period, self.spec.delay_s
-        speed_index, boom_index = self._speed_index, self._boom_index
-        direction_index = self._direction_index
         for k in range(m):
             t = ticks[k]
             values = rows[k]
@@ -661,25 +643,37 @@ class Pipeline:
                 if ood:
                     fault = FaultCode.OUT_OF_DISTRIBUTION
             window_row = row + (k - before) if k >= before else None
-            speed = values[speed_index]
-            self._update_accel(speed)
-            out.append(
-                PreparedTick(
-                    t,
-                    sample_t,
-                    True,
-                    fault,
-                    window_row,
-                    speed,
-                    self._accel,
-                    values[boom_index],
-                    _DIRECTIONS.get(values[direction_index], Direction.NOT_AVAILABLE),
-                    False,
-                    ood,
-                    self._take_network(),
-                )
-            )
+            out.append(self._valid_tick(t, sample_t, fault, window_row, values, False, ood))
         return out
+
+    def _valid_tick(
+        self,
+        t: float,
+        sample_t: float,
+        fault: FaultCode | None,
+        window_row: int | None,
+        values: list[float],
+        bus_fault: bool,
+        ood: bool,
+    ) -> PreparedTick:
+        """The PreparedTick of a valid sample: its acceleration updated, the node's frames
+        received since the last tick taken."""
+        speed = values[self._speed_index]
+        self._update_accel(speed)
+        return PreparedTick(
+            t,
+            sample_t,
+            True,
+            fault,
+            window_row,
+            speed,
+            self._accel,
+            values[self._boom_index],
+            _DIRECTIONS.get(values[self._direction_index], Direction.NOT_AVAILABLE),
+            bus_fault,
+            ood,
+            self._take_network(),
+        )
 
     def _take_network(self) -> tuple[tuple[float, int, bytes], ...]:
         """The network-management frames received for this tick (its node's input)."""
