@@ -19,6 +19,7 @@ from can_gateway.sim.domains import (
     SENSOR_SETUPS,
     Domain,
 )
+from can_gateway.train.leave_out import study_seeds, study_test_runs
 from can_gateway.train.population import (
     CONFIRM_STREAM,
     DOCUMENTED_POPULATION_ENVELOPE,
@@ -33,7 +34,7 @@ from can_gateway.train.population import (
     guard_test_sets,
     population_envelope,
     seeds_of,
-    study_seeds,
+    seeds_tests_avoid,
 )
 
 SIM = importlib.import_module("can_gateway.sim.simulate")
@@ -98,7 +99,8 @@ def test_fit_and_test_runs_share_no_seed_with_each_other_or_the_study() -> None:
     fit_seeds = [r.seed for r in fits]
     assert len(set(fit_seeds)) == len(fit_seeds) == len(fits)
     assert not set(fit_seeds) & study
-    sets = guard_test_sets(study | set(fit_seeds))
+    sets = guard_test_sets(study | set(fit_seeds), study_test_runs())
+    assert study | set(fit_seeds) == seeds_tests_avoid(study)
     test_seeds = {r.seed for _, runs in sets.values() for r in runs if r.kind != "study"}
     assert not test_seeds & (study | set(fit_seeds))
     # the study's own test runs are the study's seeds, nothing else
@@ -108,13 +110,13 @@ def test_fit_and_test_runs_share_no_seed_with_each_other_or_the_study() -> None:
     assert len(corners) == 48 and all(r.corner == "hi" for r in fits if r.kind == "corner")
     assert seeds_of(FIT_STREAM, 3, set()) != seeds_of(TEST_STREAM, 3, set())
     # the confirmation draw shares no seed with the first test draw either
-    confirm = guard_test_sets(study | set(fit_seeds), CONFIRM_STREAM)
+    confirm = guard_test_sets(study | set(fit_seeds), study_test_runs(), CONFIRM_STREAM)
     confirm_seeds = {r.seed for _, runs in confirm.values() for r in runs if r.kind != "study"}
     assert len(confirm_seeds) == len(test_seeds) and not confirm_seeds & (test_seeds | study)
 
 
 def test_the_stress_runs_take_the_sites_in_turn() -> None:
-    runs = corner_stress_runs(12)
+    runs = corner_stress_runs(seeds_tests_avoid(study_seeds()), study_test_runs(), 12)
     assert len(runs) == 12 and all(r.corner == "hi" for r in runs)
     assert {r.domain.site for r in runs} == {"paved", "gravel", "loose", "soft"}
     assert {r.domain.machine_class for r in runs} == set(MACHINE_CLASSES)

@@ -144,9 +144,14 @@ def main(argv: list[str] | None = None) -> int:
         "out of domain": list(split.test),
     }
     if args.corner_runs:
-        from can_gateway.train.population import corner_stress_runs
+        from can_gateway.train.leave_out import study_seeds, study_test_runs
+        from can_gateway.train.population import corner_stress_runs, seeds_tests_avoid
 
-        sets["stress: 'hi' corners, fastest carry"] = list(corner_stress_runs(args.corner_runs))
+        sets["stress: 'hi' corners, fastest carry"] = list(
+            corner_stress_runs(
+                seeds_tests_avoid(study_seeds()), study_test_runs(), args.corner_runs
+            )
+        )
     work = args.work or Path(tempfile.mkdtemp(prefix="domain_eval-"))
     work.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()

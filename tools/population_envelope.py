@@ -37,6 +37,7 @@ import numpy as np
 from can_gateway.core.ood import SIDECAR_KEY, InputEnvelope, OodGuard, working_mask
 from can_gateway.core.signals import INPUT_SIGNALS
 from can_gateway.paths import default_model
+from can_gateway.train.leave_out import study_seeds, study_test_runs
 from can_gateway.train.population import (
     CONFIRM_STREAM,
     TEST_STREAM,
@@ -45,7 +46,6 @@ from can_gateway.train.population import (
     fit_runs,
     guard_test_sets,
     population_envelope,
-    study_seeds,
 )
 
 PRESSURES = [
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         labels["before"] = before[SIDECAR_KEY]["fitted_on"]["source"]
     envelopes["now"] = InputEnvelope.from_dict(sidecar[SIDECAR_KEY])
     labels["now"] = sidecar[SIDECAR_KEY]["fitted_on"]["source"]
-    sets = guard_test_sets(avoid | {r.seed for r in fits}, args.test_stream)
+    sets = guard_test_sets(avoid | {r.seed for r in fits}, study_test_runs(), args.test_stream)
     command = [
         "python",
         "tools/population_envelope.py",

@@ -134,10 +134,25 @@ def _by_axis(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 def _shipped_envelope() -> dict[str, Any]:
     """The shipped model's envelope: the documented population's, not its training runs'
     (issue 28: a machine at the edge of the documented ranges left the envelope of 38 runs);
-    can_gateway/train/population.py."""
-    from can_gateway.train.population import population_envelope
+    can_gateway/train/population.py, on seeds the study never uses."""
+    from can_gateway.train.population import fit_runs, population_envelope
 
-    return population_envelope()
+    return population_envelope(fit_runs(study_seeds()))
+
+
+def study_seeds() -> set[int]:
+    """Every seed of the study and its ship stage (the guard's population never reuses one)."""
+    plan = Plan()
+    split = split_of(plan)
+    used = {r.seed for r in (*split.train, *split.test, *split.in_domain)}
+    return used | {r.seed for r in ship_runs(plan, used)}
+
+
+def study_test_runs() -> list[tuple[Any, int]]:
+    """The study's test runs as (domain, seed): its in-domain ones, then the held-out ones."""
+    plan = Plan()
+    split = split_of(plan)
+    return [(r.domain, r.seed) for r in (*split.in_domain[: plan.n_in_domain], *split.test)]
 
 
 def split_of(plan: Plan) -> Any:

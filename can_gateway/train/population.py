@@ -147,15 +147,6 @@ def seeds_of(stream: int, count: int, avoid: set[int]) -> list[int]:
     return seeds
 
 
-def study_seeds() -> set[int]:
-    """Every seed of the leave-domains-out study and its ship stage (never reused here)."""
-    from can_gateway.train.leave_out import Plan, ship_runs, split_of
-
-    split = split_of(Plan())
-    used = {r.seed for r in (*split.train, *split.test, *split.in_domain)}
-    return used | {r.seed for r in ship_runs(Plan(), used)}
-
-
 def corner_domains(
     drivers: Sequence[str] = AXES["drivers"], variants: Sequence[str] = AXES["variants"]
 ) -> list[Domain]:
@@ -170,10 +161,10 @@ def corner_domains(
     ]
 
 
-def fit_runs(avoid: set[int] | None = None) -> list[PopulationRun]:
+def fit_runs(avoid: set[int]) -> list[PopulationRun]:
     """The fit population: random domains over every axis value, and the 'hi' corner of each
-    class x sensors x site with every driver and variant (FIT_STREAM seeds)."""
-    avoid = study_seeds() if avoid is None else avoid
+    class x sensors x site with every driver and variant (FIT_STREAM seeds, none in `avoid`:
+    the study's, train/leave_out.py `study_seeds`)."""
     corners = corner_domains()
     seeds = seeds_of(FIT_STREAM, N_RANDOM_FIT + len(corners), avoid)
     rng = np.random.default_rng(np.random.SeedSequence([FIT_STREAM, 2]))
@@ -185,19 +176,20 @@ def fit_runs(avoid: set[int] | None = None) -> list[PopulationRun]:
     return runs
 
 
+def seeds_tests_avoid(study: set[int]) -> set[int]:
+    """The seeds the guard's test runs never take: the study's and the fit runs'."""
+    return study | {r.seed for r in fit_runs(study)}
+
+
 def guard_test_sets(
-    avoid: set[int] | None = None, stream: int = TEST_STREAM
+    avoid: set[int],
+    study_runs: Sequence[tuple[Domain, int]],
+    stream: int = TEST_STREAM,
 ) -> dict[str, tuple[float, list[PopulationRun]]]:
     """The guard's test runs (tools/population_envelope.py): name -> (pressure scale, runs).
 
-    Seeds from `stream`, none in `avoid` (default: the study's and the fit runs'); the
-    study's test runs are the same whatever the stream."""
-    from can_gateway.train.leave_out import Plan, split_of
-
-    if avoid is None:
-        study = study_seeds()
-        avoid = study | {r.seed for r in fit_runs(study)}
-
+    Seeds from `stream`, none in `avoid` (`seeds_tests_avoid`); `study_runs` are the study's test
+    runs (train/leave_out.py `study_test_runs`), the same whatever the stream."""
     fast = corner_domains(*FASTEST_CARRY)
     plain = corner_domains()
     seeds = iter(seeds_of(stream, 2 * len(fast) + len(plain) + N_RANDOM_TEST, avoid))
@@ -205,11 +197,7 @@ def guard_test_sets(
     randoms = [
         PopulationRun("random", random_domain(rng), next(seeds)) for _ in range(N_RANDOM_TEST)
     ]
-    split = split_of(Plan())
-    study_runs = [
-        PopulationRun("study", r.domain, r.seed)
-        for r in (*split.in_domain[: Plan().n_in_domain], *split.test)
-    ]
+    study = [PopulationRun("study", domain, seed) for domain, seed in study_runs]
     return {
         "'hi' corners, fastest carry": (
             1.0,
@@ -220,17 +208,20 @@ def guard_test_sets(
             [PopulationRun("corner", d, next(seeds), "near-hi") for d in fast],
         ),
         "random domains": (1.0, randoms),
-        "leave-domains-out test runs": (1.0, study_runs),
-        "x3: leave-domains-out test runs": (3.0, study_runs),
+        "leave-domains-out test runs": (1.0, study),
+        "x3: leave-domains-out test runs": (3.0, study),
         "x3: random domains": (3.0, randoms),
         "x3: 'lo' corners": (3.0, [PopulationRun("corner", d, next(seeds), "lo") for d in plain]),
     }
 
 
-def corner_stress_runs(n: int = 12) -> list[PopulationRun]:
-    """`n` of the 'hi' corners with the fastest carry, the sites taken in turn (what
-    tools/domain_eval.py replays through the whole pipeline)."""
-    runs = guard_test_sets()["'hi' corners, fastest carry"][1]
+def corner_stress_runs(
+    avoid: set[int], study_runs: Sequence[tuple[Domain, int]], n: int = 12
+) -> list[PopulationRun]:
+    """`n` of the guard's test 'hi' corners with the fastest carry (guard_test_sets' with
+    these arguments), the sites taken in turn (what tools/domain_eval.py replays through
+    the whole pipeline)."""
+    runs = guard_test_sets(avoid, study_runs)["'hi' corners, fastest carry"][1]
     sites = len(SITE_SPECS)
     picked = [runs[i * sites + i % sites] for i in range(len(runs) // sites)]
     return picked[:n]
@@ -252,11 +243,11 @@ def as_decoded(signals: npt.ArrayLike) -> npt.NDArray[np.float64]:
 
 
 def population_envelope(
-    runs: Sequence[PopulationRun] | None = None,
+    runs: Sequence[PopulationRun],
     config: EnvelopeConfig = DOCUMENTED_POPULATION_ENVELOPE,
 ) -> dict[str, Any]:
-    """The sidecar's input_envelope of the documented population (runs joined end to end)."""
-    runs = fit_runs() if runs is None else runs
+    """The sidecar's input_envelope of the documented population (`fit_runs`, joined end
+    to end)."""
     signals = np.concatenate([as_decoded(r.simulate().signals) for r in runs])
     kinds = {k: sum(r.kind == k for r in runs) for k in ("random", "corner")}
     envelope = fit_envelope(
