@@ -52,16 +52,10 @@ class Candidates:
     """Per frame of a chunk: message index (-1: no candidate), counter, values, rate-checked prev."""
 
     message: npt.NDArray[np.int64]
-    counter: list[int]
-    values: list[list[float] | None]
-    previous: list[int]  # frame number of the previous candidate of its message, -1: none
-    previous_t: list[float]
-    # the same as arrays, for steady runs (replay/steady.py): values[i, s] the signal s of
-    # the frame's message (NaN where no candidate)
-    counter_array: npt.NDArray[np.int64]
-    value_array: npt.NDArray[np.float64]
-    previous_array: npt.NDArray[np.int64]
-    previous_t_array: npt.NDArray[np.float64]
+    counter: npt.NDArray[np.int64]
+    values: npt.NDArray[np.float64]  # [i, s]: signal s of the frame's message (NaN: none)
+    previous: npt.NDArray[np.int64]  # frame number of its message's previous candidate, -1: none
+    previous_t: npt.NDArray[np.float64]
 
 
 def decode_candidates(
@@ -73,13 +67,10 @@ def decode_candidates(
     n = len(frames)
     message = np.full(n, -1, dtype=np.int64)
     counters = np.zeros(n, dtype=np.int64)
-    values: list[list[float] | None] = [None] * n
-    previous = [-1] * n
-    previous_t = [math.nan] * n
     width = max((len(dec.names) for dec in decoders), default=0)
-    value_array = np.full((n, width), np.nan)
-    previous_array = np.full(n, -1, dtype=np.int64)
-    previous_t_array = np.full(n, np.nan)
+    values = np.full((n, width), np.nan)
+    previous = np.full(n, -1, dtype=np.int64)
+    previous_t = np.full(n, np.nan)
     can_id = frames.can_id
     plain = frames.is_extended & ~frames.is_remote & ~frames.is_error & (frames.dlc == 8)
     pgn = frames.pgn()
@@ -128,24 +119,7 @@ def decode_candidates(
         good = rows[ok]
         message[good] = dec.index
         counters[good] = (d[ok, e2e.COUNTER_BYTE] & 0x0F).astype(np.int64)
-        value_array[good, : table.shape[1]] = table[ok]
-        previous_array[good] = prev_rows[ok]
-        previous_t_array[good] = prev_t[ok]
-        rows_values = table[ok].tolist()
-        good_prev = prev_rows[ok].tolist()
-        good_prev_t = prev_t[ok].tolist()
-        for j, i in enumerate(good.tolist()):
-            values[i] = rows_values[j]
-            previous[i] = good_prev[j]
-            previous_t[i] = good_prev_t[j]
-    return Candidates(
-        message,
-        counters.tolist(),
-        values,
-        previous,
-        previous_t,
-        counters,
-        value_array,
-        previous_array,
-        previous_t_array,
-    )
+        values[good, : table.shape[1]] = table[ok]
+        previous[good] = prev_rows[ok]
+        previous_t[good] = prev_t[ok]
+    return Candidates(message, counters, values, previous, previous_t)

@@ -89,6 +89,10 @@ def replay_arrays(
         payloads = arrays.payloads
         blob = arrays.data.tobytes()
         message = cand.message.tolist()
+        counter = cand.counter.tolist()
+        values = cand.values.tolist()
+        previous = cand.previous.tolist()
+        previous_t = cand.previous_t.tolist()
         if first_t is None and n:
             first_t = ts[0]
         retry = 0  # the first frame a steady run is tried at again
@@ -96,7 +100,7 @@ def replay_arrays(
         while i < n:
             m = message[i]
             checked = None
-            if m >= 0 and cand.previous[i] == last_accepted[m]:
+            if m >= 0 and previous[i] == last_accepted[m]:
                 if runs is not None and i >= retry:
                     out: list[TickResult] = []
                     stop = runs.run(arrays.t, cand, i, number, last_accepted, out)
@@ -108,15 +112,16 @@ def replay_arrays(
                         break
                     i = stop
                     m = message[i]
-                    if m < 0 or cand.previous[i] != last_accepted[m]:
+                    if m < 0 or previous[i] != last_accepted[m]:
                         m = -1
                 if m >= 0:
+                    names_m = signal_names[m]
                     checked = CheckedFrame(
                         ts[i],
                         names[m],
-                        cand.counter[i],
-                        dict(zip(signal_names[m], cand.values[i] or (), strict=True)),
-                        cand.previous_t[i],
+                        counter[i],
+                        dict(zip(names_m, values[i][: len(names_m)], strict=True)),
+                        previous_t[i],
                     )
             data = payloads[i] if payloads is not None else blob[8 * i : 8 * i + dlc[i]]
             accepted, results = apply(Frame(ts[i], ids[i], data, ext[i], rem[i], err[i]), checked)

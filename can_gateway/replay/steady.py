@@ -46,14 +46,15 @@ from can_gateway.replay.array_decode import Candidates
 # Slots of the float state (`floats`) and of the integer state (`ints`).
 F_LAST_TICK_T: Final = 0  # TickDriver._last_tick_t
 F_EARLY_FLOOR: Final = 1  # TickDriver._early_floor
-F_MONITOR_LAST_T: Final = 2  # InputMonitor._last_frame_t
-F_DRIVER_LAST_T: Final = 3  # TickDriver.last_frame_t
-F_BUS_FAULT_UNTIL: Final = 4  # Pipeline._bus_fault_until
-F_MAX_GAP_S: Final = 5
-F_PERIOD: Final = 6
-F_FORWARD_JUMP_S: Final = 7
-F_BACKWARDS_TOLERANCE_S: Final = 8
-FLOAT_SLOTS: Final = 9
+# InputMonitor._last_frame_t; after a run that booked frames also TickDriver.last_frame_t
+# (both are the stamp of the last frame booked)
+F_MONITOR_LAST_T: Final = 2
+F_BUS_FAULT_UNTIL: Final = 3  # Pipeline._bus_fault_until
+F_MAX_GAP_S: Final = 4
+F_PERIOD: Final = 5
+F_FORWARD_JUMP_S: Final = 6
+F_BACKWARDS_TOLERANCE_S: Final = 7
+FLOAT_SLOTS: Final = 8
 
 I_K: Final = 0  # TickDriver._k, grid index of the next tick
 I_SEEN: Final = 1  # TickDriver._seen as a bit mask of message indices
@@ -133,7 +134,6 @@ def steady_run(
     last_tick_t = floats[F_LAST_TICK_T]
     early_floor = floats[F_EARLY_FLOOR]
     monitor_last = floats[F_MONITOR_LAST_T]
-    driver_last = floats[F_DRIVER_LAST_T]
     max_gap = floats[F_MAX_GAP_S]
     period = floats[F_PERIOD]
     forward_jump = floats[F_FORWARD_JUMP_S]
@@ -209,7 +209,6 @@ def steady_run(
         last_counter[m] = counter[i]
         last_valid_t[m] = now
         monitor_last = now
-        driver_last = now
         last_accepted[m] = first_frame + i
         last_row[m] = i
         booked[m] += 1
@@ -236,7 +235,6 @@ def steady_run(
     floats[F_LAST_TICK_T] = last_tick_t
     floats[F_EARLY_FLOOR] = early_floor
     floats[F_MONITOR_LAST_T] = monitor_last
-    floats[F_DRIVER_LAST_T] = driver_last
     return i, ticks
 
 
@@ -277,6 +275,7 @@ class SteadyRuns:
         self.low_pass = low_pass
         self.driver = driver
         self.names = tuple(names)
+        self._index = {name: m for m, name in enumerate(self.names)}
         self.columns = columns
         self.kernel = kernel
         self.signal_names: tuple[tuple[str, ...], ...] = ()
@@ -353,14 +352,10 @@ class SteadyRuns:
         floats[F_LAST_TICK_T] = grid_state.last_tick_t
         floats[F_EARLY_FLOOR] = grid_state.early_floor
         floats[F_MONITOR_LAST_T] = monitor_state.last_frame_t
-        floats[F_DRIVER_LAST_T] = (
-            grid_state.last_frame_t if grid_state.last_frame_t is not None else math.nan
-        )
         floats[F_BUS_FAULT_UNTIL] = held_until
         k = grid_state.k
         ints[I_K] = k
-        index = {name: m for m, name in enumerate(names)}
-        ints[I_SEEN] = sum(1 << index[name] for name in grid_state.seen)
+        ints[I_SEEN] = sum(1 << self._index[name] for name in grid_state.seen)
         ints[I_SEEN_K] = grid_state.seen_k if grid_state.seen_k is not None else -1
         ints[I_CLEAN] = monitor_state.clean_samples
         ints[I_EARLY_TICKS] = grid_state.early_ticks
@@ -377,10 +372,10 @@ class SteadyRuns:
         stop, ticks = self.kernel(
             t,
             cand.message,
-            cand.previous_array,
-            cand.previous_t_array,
-            cand.counter_array,
-            cand.value_array,
+            cand.previous,
+            cand.previous_t,
+            cand.counter,
+            cand.values,
             start,
             first_frame,
             grid,
@@ -400,13 +395,13 @@ class SteadyRuns:
         )
         if stop == start and ticks == 0:
             return start
-        self._book(stop, ticks, grid_state, cand, last_counter, last_valid_t, last_row, booked)
+        self._book(ticks, cand, last_counter, last_valid_t, last_row, booked)
         self.driver.run_steady(
             SteadyGrid(
                 int(ints[I_K]),
                 float(floats[F_LAST_TICK_T]),
                 float(floats[F_EARLY_FLOOR]),
-                float(floats[F_DRIVER_LAST_T]) if stop > start else grid_state.last_frame_t,
+                float(floats[F_MONITOR_LAST_T]) if stop > start else grid_state.last_frame_t,
                 tuple(name for m, name in enumerate(names) if int(ints[I_SEEN]) >> m & 1),
                 int(ints[I_SEEN_K]) if ints[I_SEEN_K] >= 0 else None,
                 int(ints[I_EARLY_TICKS]),
@@ -423,9 +418,7 @@ class SteadyRuns:
 
     def _book(
         self,
-        stop: int,
         ticks: int,
-        grid_state: SteadyGrid,
         cand: Candidates,
         last_counter: IntArray,
         last_valid_t: FloatArray,
@@ -441,7 +434,8 @@ class SteadyRuns:
             if not frames:
                 continue
             row = int(last_row[m])
-            values = dict(zip(self.signal_names[m], cand.value_array[row].tolist(), strict=False))
+            signals = self.signal_names[m]
+            values = dict(zip(signals, cand.values[row, : len(signals)].tolist(), strict=True))
             bookings.append(
                 SteadyBooking(name, frames, int(last_counter[m]), float(last_valid_t[m]), values)
             )
