@@ -474,6 +474,12 @@ class Pipeline:
         return True
 
     @property
+    def has_steady_runs(self) -> bool:
+        """Whether the array reader may book steady runs (replay/steady.py) into this
+        pipeline: only the array feed takes a block of samples (prepare_steady)."""
+        return isinstance(self.feed, ArrayFeed)
+
+    @property
     def bus_fault_held_until(self) -> float | None:
         """Until when a bus fault is held (-inf: none), for a steady run of the array
         reader; None while a bus fault's clearing is still to be reported."""
@@ -600,18 +606,10 @@ class Pipeline:
         """`prepare(t, row, sampled)` of the first ticks of a steady run (replay/steady.py):
         every sample valid, no bus fault; their features filtered in one call of
         `low_pass`. As many ticks as fill at most `max_rows` batch rows and `max_ticks`
-        ticks (the TickDriver's batch); returns their PreparedTicks, in order."""
+        ticks (the TickDriver's batch); returns their PreparedTicks, in order. Only a
+        pipeline with the array feed has steady runs (`has_steady_runs`)."""
         feed = self.feed
-        if not isinstance(feed, ArrayFeed):  # only the array feed defers its windows
-            out = []
-            used = 0
-            for t, sample in zip(ticks[:max_ticks], samples.tolist(), strict=False):
-                prepared = self.prepare(t, row + used, sample)
-                out.append(prepared)
-                used += prepared.window_row is not None
-                if used == max_rows:
-                    break
-            return out
+        assert isinstance(feed, ArrayFeed), "steady runs need the array feed"
         before = feed.samples_before_window()
         m = min(len(ticks), max_ticks, before + max_rows)
         raw = samples[:m]
@@ -622,7 +620,8 @@ class Pipeline:
             offsets = np.array([o for _, o in calibration])
             block = raw * gains + offsets  # per value v * g + o, as prepare()
         feed.push_block(block, low_pass)
-        raw_rows = raw.tolist() if self._on_sample is not None else None
+        on_sample = self._on_sample
+        raw_rows = raw.tolist() if on_sample is not None else []
         rows = block.tolist()
         out = []
         guard = self.ood_guard
@@ -634,8 +633,8 @@ class Pipeline:
             counters.ticks += 1
             self._now = t
             sample_t = round(t - period - delay, 6)
-            if raw_rows is not None and self._on_sample is not None:
-                self._on_sample(sample_t, raw_rows[k])
+            if on_sample is not None:
+                on_sample(sample_t, raw_rows[k])
             ood = False
             fault = None
             if guard is not None:

@@ -305,9 +305,15 @@ class SteadyRuns:
         kernels: SteadyKernels | None,
     ) -> SteadyRuns | None:
         """Steady runs for this reader's decoders (`message_names[m]` with `signal_names[m]`),
-        or None where they do not apply (no compiled kernel, or the monitor watches
-        messages without a decoder, or the decoders' signals do not make the sample)."""
-        if kernels is None or not message_names or len(message_names) > 62:
+        or None where they do not apply (no compiled kernel, a pipeline without the array
+        feed, the monitor watching messages without a decoder, or the decoders' signals
+        not making the sample)."""
+        if (
+            kernels is None
+            or not pipeline.has_steady_runs
+            or not message_names
+            or len(message_names) > 62
+        ):
             return None
         watched = set(pipeline.monitor.watched_messages)
         if watched != set(message_names) or set(pipeline.machine_messages) != watched:
