@@ -500,12 +500,8 @@ class InputMonitor:
         counters["verdict.ok"] = counters.get("verdict.ok", 0) + 1
         counters["accepted"] = counters.get("accepted", 0) + 1
         self._last_frame_t = t
-        rx.last_counter = counter
-        rx.last_check = CheckStatus.OK
-        rx.good_checks += 1
+        self._book_good(rx, 1, counter, t, values)
         rx.window.append(True)
-        rx.values = values
-        rx.last_valid_t = t
         rx.last_good = True
         return True
 
@@ -548,11 +544,7 @@ class InputMonitor:
         frames = 0
         for b in booked:
             rx = self._receivers[b.message]
-            rx.last_counter = b.last_counter
-            rx.last_check = CheckStatus.OK
-            rx.good_checks += b.frames
-            rx.values = b.values
-            rx.last_valid_t = b.last_valid_t
+            self._book_good(rx, b.frames, b.last_counter, b.last_valid_t, b.values)
             frames += b.frames  # the window stays full of good checks
         # a steady state has had good frames, so these keys exist; and no message was bad
         # since the last sample, so there is nothing for a sample to clear
@@ -563,6 +555,18 @@ class InputMonitor:
             self._count("sample.valid", samples)
             self._clean_samples += samples
         self._last_frame_t = last_frame_t
+
+    @staticmethod
+    def _book_good(
+        rx: _Receiver, frames: int, counter: int, t: float, values: dict[str, float]
+    ) -> None:
+        """`frames` good frames of one message in the steady state, the last with `counter`,
+        stamp `t` and `values` (accept_steady books one, book_steady_run a run's)."""
+        rx.last_counter = counter
+        rx.last_check = CheckStatus.OK
+        rx.good_checks += frames
+        rx.values = values
+        rx.last_valid_t = t
 
     def _check_counter(self, rx: _Receiver, counter: int) -> CheckStatus:
         if rx.last_counter is None:
